@@ -1,0 +1,1 @@
+"""Agent spec files (TOML), shipped as package data; ``--agent NAME`` resolves here."""

@@ -1,0 +1,87 @@
+"""The ``flowvla-bench`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+from pathlib import Path
+
+
+def _tasks(arg: str | None, n: int) -> list[int]:
+    if arg is None:
+        return list(range(n))
+    tasks = [int(t) for t in arg.split(",")]
+    bad = [t for t in tasks if not 0 <= t < n]
+    if bad:
+        raise SystemExit(f"error: --tasks {bad} out of range; valid 0..{n - 1}")
+    return tasks
+
+
+def cmd_init_states(args) -> None:
+    from tqdm import tqdm
+
+    from flowvla_bench.envs.suites import INIT_STATES_PER_TASK, get_suite
+    from flowvla_bench.sim.bddl import load_bddl
+    from flowvla_bench.sim.init_states import generate_init_states, save_init_states
+    from flowvla_bench.sim.scene import BDDLScene
+
+    suite = get_suite(args.suite)
+    for t in tqdm(_tasks(args.tasks, len(suite.task_files)), desc=f"init states {suite.name}"):
+        scene = BDDLScene(load_bddl(suite.task_files[t]))
+        try:
+            states, rejected = generate_init_states(scene, INIT_STATES_PER_TASK, args.seed + t)
+            save_init_states(suite.init_states_file(t), states, scene, args.seed + t)
+        finally:
+            scene.close()
+        tqdm.write(f"T{t:02d} {suite.task_names[t]}: {len(states)} states, {rejected} rejected")
+
+
+def cmd_expert(args) -> None:
+    from flowvla_bench.envs.suites import get_suite
+    from flowvla_bench.experts.evaluate import evaluate_experts, success_table
+
+    suite = get_suite(args.suite)
+    tasks = _tasks(args.tasks, len(suite.task_files))
+    results = evaluate_experts(suite.name, tasks, args.trials, args.workers)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        with open(args.out, "w") as f:
+            f.writelines(json.dumps(r) + "\n" for r in results)
+    print(f"\nScripted expert on {suite.name} ({args.trials} init states per task)\n")
+    print(success_table(results))
+
+
+def main(argv: list[str] | None = None) -> None:
+    logging.basicConfig(level=os.environ.get("FLOWVLA_LOG", "WARNING"))
+    parser = argparse.ArgumentParser(prog="flowvla-bench", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("init-states", help="generate the fixed initial states of a suite")
+    p.add_argument("--suite", required=True)
+    p.add_argument("--tasks", help="comma-separated task indices (default: all)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_init_states)
+
+    p = sub.add_parser("expert", help="measure the scripted experts over the init states")
+    p.add_argument("--suite", required=True)
+    p.add_argument("--tasks", help="comma-separated task indices (default: all)")
+    p.add_argument("--trials", type=int, default=50, help="init states per task (max 50)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--out", help="write one JSON record per episode here")
+    p.set_defaults(func=cmd_expert)
+
+    args = parser.parse_args(argv)
+    if getattr(args, "trials", 1) not in range(1, 51):
+        parser.error("--trials must be in 1..50")
+    try:
+        args.func(args)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from exc
+
+
+if __name__ == "__main__":
+    main()

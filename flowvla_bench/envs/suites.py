@@ -1,0 +1,67 @@
+"""Task suites: which BDDL files make a suite, its gym id stem and its step limit."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from functools import cached_property
+from importlib import resources
+from pathlib import Path
+
+INIT_STATES_PER_TASK = 50
+
+
+def tasks_root() -> Path:
+    """The ``tasks/`` folder, shipped inside the wheel as ``flowvla_bench.tasks``."""
+    return Path(str(resources.files("flowvla_bench.tasks")))
+
+
+@dataclass(frozen=True)
+class Suite:
+    name: str  # e.g. "libero_spatial", the folder under tasks/
+    id_stem: str  # e.g. "LiberoSpatial", as in FlowVLA/LiberoSpatial-v0
+    max_episode_steps: int
+
+    @cached_property
+    def task_files(self) -> list[Path]:
+        return sorted((tasks_root() / self.name).glob("*.bddl"))
+
+    @cached_property
+    def task_names(self) -> list[str]:
+        """Task names are file stems without the ``Tnn_`` ordering prefix."""
+        return [re.sub(r"^T\d+_", "", f.stem) for f in self.task_files]
+
+    def task_index(self, task: int | str) -> int:
+        """Resolve a task given by index or name; errors list what is valid."""
+        n = len(self.task_files)
+        if isinstance(task, (int,)) and not isinstance(task, bool):
+            if not 0 <= task < n:
+                raise ValueError(f"task index {task} out of range for {self.name}: valid 0..{n - 1}")
+            return task
+        if isinstance(task, str) and task in self.task_names:
+            return self.task_names.index(task)
+        valid = "\n  ".join(f"{i}: {t}" for i, t in enumerate(self.task_names))
+        raise ValueError(f"unknown task {task!r} in suite {self.name}; valid tasks:\n  {valid}")
+
+    def init_states_file(self, index: int) -> Path:
+        return self.task_files[index].with_suffix(".init.npz")
+
+
+SUITES: dict[str, Suite] = {
+    s.name: s
+    for s in (
+        Suite("libero_spatial", "LiberoSpatial", 220),
+        Suite("libero_object", "LiberoObject", 280),
+        Suite("libero_goal", "LiberoGoal", 300),
+        Suite("libero_long", "LiberoLong", 520),
+    )
+}
+
+
+def get_suite(name: str) -> Suite:
+    if name not in SUITES:
+        raise ValueError(f"unknown suite {name!r}; valid suites: {', '.join(SUITES)}")
+    suite = SUITES[name]
+    if not suite.task_files:
+        raise ValueError(f"suite {name!r} has no task files in {tasks_root() / name}")
+    return suite

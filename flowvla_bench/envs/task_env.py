@@ -1,0 +1,181 @@
+"""Gymnasium environment over one task or a whole suite of BDDL tasks."""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from flowvla_bench.envs.suites import INIT_STATES_PER_TASK, Suite, get_suite
+from flowvla_bench.sim.bddl import load_bddl
+from flowvla_bench.sim.init_states import load_init_states
+from flowvla_bench.sim.rendering import SceneRenderer
+from flowvla_bench.sim.scene import CAMERAS, BDDLScene
+
+import mujoco  # noqa: E402  (after rendering picked the GL backend)
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+logger = logging.getLogger(__name__)
+PROPRIO_DIM = 8  # eef pos (3), eef axis-angle (3), gripper finger qpos (2)
+BAD_SIM_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
+                    mujoco.mjtWarning.mjWARN_BADQVEL)
+
+
+class TaskSuiteEnv(gym.Env):
+    """LIBERO-style manipulation: Panda, OSC_POSE deltas at 20 Hz, language instruction.
+
+    Args:
+        suite: suite name, e.g. ``"libero_spatial"``.
+        task: fix one task (index or name); ``None`` lets ``reset`` choose.
+        camera_size: height and width of both camera images.
+        obs_mode: ``"rgb"`` (images and proprio) or ``"proprio"`` (no rendering at all).
+        robot_mesh: ``"lowpoly"`` (fast, default) or ``"full"`` robot visual meshes.
+        render_mode: ``None`` or ``"rgb_array"`` (the agentview image).
+
+    Actions are 7 numbers (dx, dy, dz, droll, dpitch, dyaw, gripper; -1 opens, +1 closes).
+    Values outside [-1, 1] are clipped; NaN, inf or a wrong shape raise ``ValueError``.
+    ``reset(options={"task": i or name, "init_state": j})`` picks the task and the fixed
+    initial state; without options both are drawn from the seeded ``np_random``.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(self, suite: str = "libero_spatial", task: int | str | None = None,
+                 camera_size: int = 128, obs_mode: str = "rgb", robot_mesh: str = "lowpoly",
+                 render_mode: str | None = None):
+        if obs_mode not in ("rgb", "proprio"):
+            raise ValueError(f"obs_mode must be 'rgb' or 'proprio', got {obs_mode!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.suite: Suite = get_suite(suite)
+        self.fixed_task = None if task is None else self.suite.task_index(task)
+        self.camera_size, self.obs_mode, self.robot_mesh = camera_size, obs_mode, robot_mesh
+        self.render_mode = render_mode
+        self.action_space = spaces.Box(-1.0, 1.0, (7,), dtype=np.float32)
+        obs = {"proprio": spaces.Box(-np.inf, np.inf, (PROPRIO_DIM,), dtype=np.float32)}
+        if obs_mode == "rgb":
+            img = spaces.Box(0, 255, (camera_size, camera_size, 3), dtype=np.uint8)
+            obs = {"agentview_rgb": img, "eye_in_hand_rgb": img, **obs}
+        self.observation_space = spaces.Dict(obs)
+        self.scene: BDDLScene | None = None
+        self.renderer: SceneRenderer | None = None
+        self.task_index: int | None = None
+        self.init_state: int | None = None
+        if self.fixed_task is not None:
+            self._load_task(self.fixed_task)
+
+    # ----------------------------------------------------------------- tasks
+    @property
+    def instruction(self) -> str:
+        return self.scene.task.language if self.scene is not None else ""
+
+    def _load_task(self, index: int) -> None:
+        if self.task_index == index:
+            return
+        self._close_scene()
+        task = load_bddl(self.suite.task_files[index])
+        self.scene = BDDLScene(task)
+        self.init_states = load_init_states(self.suite.init_states_file(index), self.scene)
+        if self.obs_mode == "rgb" or self.render_mode == "rgb_array":
+            self.renderer = SceneRenderer(self.scene.mj_model, self.scene.mj_data,
+                                          self.camera_size, self.camera_size, self.robot_mesh)
+        self.task_index = index
+
+    # ----------------------------------------------------------------- gym API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = set(options) - {"task", "init_state"}
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; valid: task, init_state")
+        if "task" in options:
+            index = self.suite.task_index(options["task"])
+            if self.fixed_task is not None and index != self.fixed_task:
+                raise ValueError(f"this env is fixed to task {self.fixed_task}; got task {index}")
+        elif self.fixed_task is not None:
+            index = self.fixed_task
+        else:
+            index = int(self.np_random.integers(len(self.suite.task_files)))
+        state = options.get("init_state")
+        if state is None:
+            state = int(self.np_random.integers(INIT_STATES_PER_TASK))
+        if not (isinstance(state, (int, np.integer)) and 0 <= state < INIT_STATES_PER_TASK):
+            raise ValueError(f"init_state must be an int in 0..{INIT_STATES_PER_TASK - 1}, "
+                             f"got {state!r}")
+        self._load_task(index)
+        self.scene.reset()
+        self.scene.sim.set_state_from_flattened(self.init_states[int(state)])
+        self.scene.sim.forward()
+        self.init_state = int(state)
+        self._warnings = self._warning_counts()
+        return self._observation(), self._info(success=False)
+
+    def step(self, action):
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (7,):
+            raise ValueError(f"action must have shape (7,), got {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f"action must be finite, got {action.tolist()}")
+        if self.scene is None:
+            raise RuntimeError("call reset() before step()")
+        self.scene.step(np.clip(action, -1.0, 1.0))
+        failure = self._instability()
+        success = failure is None and self.scene._check_success()
+        info = self._info(success=success)
+        if failure is not None:
+            info["failure_reason"] = failure
+            logger.warning("episode ended by simulator instability: %s", failure)
+        return self._observation(), float(success), bool(success or failure), False, info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        return self.renderer.render(CAMERAS["agentview"])
+
+    def close(self):
+        self._close_scene()
+
+    # ----------------------------------------------------------------- helpers
+    def _close_scene(self) -> None:
+        if self.renderer is not None:
+            self.renderer.close()
+            self.renderer = None
+        if self.scene is not None:
+            self.scene.close()
+            self.scene = None
+        self.task_index = None
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        obs = {"proprio": self.proprio()}
+        if self.obs_mode == "rgb":
+            obs["agentview_rgb"] = self.renderer.render(CAMERAS["agentview"])
+            obs["eye_in_hand_rgb"] = self.renderer.render(CAMERAS["eye_in_hand"])
+        return obs
+
+    def proprio(self) -> np.ndarray:
+        robot, data = self.scene.robots[0], self.scene.mj_data
+        site = robot.eef_site_id["right"]
+        axis_angle = Rotation.from_matrix(data.site_xmat[site].reshape(3, 3)).as_rotvec()
+        fingers = data.qpos[robot._ref_gripper_joint_pos_indexes["right"]]
+        return np.concatenate([data.site_xpos[site], axis_angle, fingers]).astype(np.float32)
+
+    def _info(self, success: bool) -> dict[str, Any]:
+        return {"instruction": self.instruction, "task": self.suite.task_names[self.task_index],
+                "task_index": self.task_index, "init_state": self.init_state,
+                "is_success": bool(success), "success": bool(success)}
+
+    def _warning_counts(self) -> list[int]:
+        return [int(self.scene.mj_data.warning[w].number) for w in BAD_SIM_WARNINGS]
+
+    def _instability(self) -> str | None:
+        data = self.scene.mj_data
+        if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
+            return "NaN or inf in qpos/qvel"
+        counts = self._warning_counts()
+        for w, before, now in zip(BAD_SIM_WARNINGS, self._warnings, counts):
+            if now > before:
+                return f"MuJoCo warning {w.name}"
+        return None

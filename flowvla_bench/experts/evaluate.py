@@ -1,0 +1,89 @@
+"""Measure the scripted experts: success per task over the fixed initial states."""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy.stats import binomtest
+from tqdm import tqdm
+
+
+@dataclass
+class EpisodeResult:
+    suite: str
+    task_index: int
+    task: str
+    init_state: int
+    success: bool
+    steps: int
+    wall_s: float
+    failure_reason: str | None = None
+
+
+def run_expert_episodes(suite: str, task_index: int, init_states: list[int]) -> list[dict]:
+    """Run the expert from each listed init state of one task (no rendering)."""
+    from flowvla_bench.envs.task_env import TaskSuiteEnv
+    from flowvla_bench.experts.scripted import ScriptedExpert
+
+    env = TaskSuiteEnv(suite=suite, task=task_index, obs_mode="proprio")
+    results = []
+    try:
+        for state in init_states:
+            start = time.perf_counter()
+            _, info = env.reset(options={"init_state": state})
+            expert = ScriptedExpert(env.scene)
+            steps, done = 0, False
+            while not done and steps < env.suite.max_episode_steps:
+                _, _, terminated, _, info = env.step(expert.act())
+                steps += 1
+                done = terminated
+            results.append(asdict(EpisodeResult(
+                suite, task_index, info["task"], state, bool(info["is_success"]), steps,
+                time.perf_counter() - start, info.get("failure_reason"))))
+    finally:
+        env.close()
+    return results
+
+
+def evaluate_experts(suite: str, tasks: list[int], trials: int, workers: int) -> list[dict]:
+    """All (task, state) episodes, sharded by task over worker processes, with a bar."""
+    chunk = 10
+    jobs = [(suite, t, list(range(s, min(s + chunk, trials))))
+            for t in tasks for s in range(0, trials, chunk)]
+    results: list[dict] = []
+    bar = tqdm(total=len(tasks) * trials, desc=f"expert {suite}", unit="ep")
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        for batch in pool.map(run_expert_episodes, *zip(*jobs)):
+            results.extend(batch)
+            bar.update(len(batch))
+            bar.set_postfix(success=f"{np.mean([r['success'] for r in results]):.1%}")
+    bar.close()
+    return results
+
+
+def wilson(k: int, n: int) -> tuple[float, float]:
+    ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+    return float(ci.low), float(ci.high)
+
+
+def success_table(results: list[dict]) -> str:
+    """Markdown: per task success with 95% Wilson CI and episode lengths, then the mean."""
+    rows = ["| task | success | 95% CI | episodes | mean steps | max steps |",
+            "|---|---|---|---|---|---|"]
+    by_task: dict[int, list[dict]] = {}
+    for r in results:
+        by_task.setdefault(r["task_index"], []).append(r)
+    for t in sorted(by_task):
+        rs = by_task[t]
+        k, n = sum(r["success"] for r in rs), len(rs)
+        lo, hi = wilson(k, n)
+        ok_steps = [r["steps"] for r in rs if r["success"]] or [0]
+        rows.append(f"| T{t:02d} {rs[0]['task']} | {k / n:.0%} | [{lo:.0%}, {hi:.0%}] | {n} "
+                    f"| {np.mean(ok_steps):.0f} | {max(ok_steps)} |")
+    k, n = sum(r["success"] for r in results), len(results)
+    lo, hi = wilson(k, n)
+    rows.append(f"| **all** | **{k / n:.1%}** | [{lo:.1%}, {hi:.1%}] | {n} | | |")
+    return "\n".join(rows)

@@ -1,0 +1,102 @@
+"""Fixed initial states: sampled from the BDDL init facts, settled, checked, stored as .npz.
+
+Each state is robosuite's flattened ``[time, qpos, qvel]`` with time zeroed. A state is kept
+only if, after settling, nothing moves, nothing interpenetrates, and every init fact holds.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from flowvla_bench.sim.predicates import holds
+from flowvla_bench.sim.scene import BDDLScene
+
+logger = logging.getLogger(__name__)
+SETTLE_STEPS, CHECK_STEPS = 20, 10
+MAX_DRIFT = 1e-3  # m an object may move during the check steps
+MAX_PENETRATION = 3e-3  # m
+MAX_TRIES = 20  # candidates per state before giving up
+
+
+def task_digest(scene: BDDLScene) -> str:
+    """Ties stored states to the task text and the compiled model's layout."""
+    m = scene.mj_model
+    key = f"{scene.task.text}|nq={m.nq}|nv={m.nv}|nbody={m.nbody}|ngeom={m.ngeom}"
+    return hashlib.sha256(key.encode()).hexdigest()[:16]
+
+
+def _stable(scene: BDDLScene) -> str | None:
+    """None if the settled scene is a valid start; else why not."""
+    movable = [n for n, e in scene.entities.items() if not e.info.fixture]
+    before = {n: scene.body_pos(n) for n in movable}
+    zero = np.zeros(7)
+    zero[6] = -1.0
+    for _ in range(CHECK_STEPS):
+        scene.step(zero)
+    drift = max(np.linalg.norm(scene.body_pos(n) - before[n]) for n in movable)
+    if drift > MAX_DRIFT:
+        return f"objects still moving ({drift * 1000:.1f} mm)"
+    d = scene.mj_data
+    depth = -min((d.contact.dist[:d.ncon].min() if d.ncon else 0.0), 0.0)
+    if depth > MAX_PENETRATION:
+        return f"interpenetration {depth * 1000:.1f} mm"
+    for fact in scene.task.init:
+        if fact.args[0] in scene.entities and not scene.entities[fact.args[0]].info.fixture:
+            if not holds(scene, fact):
+                return f"init fact {fact.predicate}{fact.args} does not hold"
+    return None
+
+
+def generate_init_states(scene: BDDLScene, n: int, seed: int) -> tuple[np.ndarray, int]:
+    """Sample ``n`` valid states deterministically from ``seed``; returns (states, rejected)."""
+    states, rejected = [], 0
+    zero = np.zeros(7)
+    zero[6] = -1.0
+    for i in range(n):
+        for attempt in range(MAX_TRIES):
+            scene.reset()
+            scene.sample_placement(np.random.default_rng([seed, i, attempt]))
+            for _ in range(SETTLE_STEPS):
+                scene.step(zero)
+            state = scene.sim.get_state().flatten()
+            why = _stable(scene)
+            if why is None:
+                state[0] = 0.0
+                states.append(state)
+                break
+            rejected += 1
+            logger.info("state %d attempt %d rejected: %s", i, attempt, why)
+        else:
+            raise RuntimeError(f"{scene.task.path}: no valid state {i} in {MAX_TRIES} tries")
+    return np.stack(states), rejected
+
+
+def save_init_states(path: Path, states: np.ndarray, scene: BDDLScene, seed: int) -> None:
+    """Write atomically: a temporary file in the same folder, then rename."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp.npz")
+    os.close(fd)
+    np.savez_compressed(tmp, states=states, digest=task_digest(scene), seed=seed)
+    os.replace(tmp, path)
+
+
+def load_init_states(path: Path, scene: BDDLScene) -> np.ndarray:
+    """Load a task's states; a missing or stale file says how to regenerate it."""
+    path = Path(path)
+    hint = "regenerate with: flowvla-bench init-states --suite <suite>"
+    if not path.exists():
+        raise FileNotFoundError(f"no initial states at {path}; {hint}")
+    with np.load(path, allow_pickle=False) as f:
+        states, digest = f["states"], str(f["digest"])
+    if digest != task_digest(scene):
+        raise ValueError(f"{path} was made for a different task file or model; {hint}")
+    expected = 1 + scene.mj_model.nq + scene.mj_model.nv
+    if states.ndim != 2 or states.shape[1] != expected:
+        raise ValueError(f"{path}: states have shape {states.shape}, expected (N, {expected})")
+    return states

@@ -1,0 +1,109 @@
+"""Headless, fast offscreen rendering of a robosuite scene with ``mujoco.Renderer``.
+
+Rendering dominates CPU cost here (software GL), so shadows, reflections and MSAA are off
+unless asked for, and the robot can be drawn with its low-poly collision meshes recoloured
+like its visual meshes (``robot_mesh="lowpoly"``, the default) instead of the 182k-triangle
+visual meshes (``robot_mesh="full"``). Neither choice touches physics.
+"""
+
+from __future__ import annotations
+
+import ctypes.util
+import os
+
+GL_PACKAGES = {"egl": "libegl1 libegl-mesa0", "osmesa": "libosmesa6"}
+
+
+def select_gl_backend() -> str:
+    """Pick MUJOCO_GL before mujoco is imported: EGL, else OSMesa, else a clear error."""
+    if os.environ.get("MUJOCO_GL"):
+        return os.environ["MUJOCO_GL"]
+    for backend, lib in (("egl", "EGL"), ("osmesa", "OSMesa")):
+        if ctypes.util.find_library(lib):
+            os.environ["MUJOCO_GL"] = backend
+            os.environ.setdefault("PYOPENGL_PLATFORM", backend)
+            return backend
+    raise RuntimeError(
+        "no headless OpenGL found: install EGL (apt-get install "
+        f"{GL_PACKAGES['egl']}) or OSMesa (apt-get install {GL_PACKAGES['osmesa']})"
+    )
+
+
+select_gl_backend()
+
+import mujoco  # noqa: E402  (MUJOCO_GL must be set first)
+import numpy as np  # noqa: E402
+
+ROBOT_PREFIXES = ("robot0_", "gripper0_", "mount0_")
+VISUAL_GROUP, COLLISION_GROUP, HIDDEN_GROUP = 1, 0, 5
+ROBOT_MESHES = ("lowpoly", "full")
+
+
+def make_fast(model: mujoco.MjModel, shadows: bool = False, msaa: bool = False) -> None:
+    """Turn off the costly defaults: shadow maps and multisampling (must precede contexts)."""
+    if not shadows:
+        model.light_castshadow[:] = 0
+    if not msaa:
+        model.vis.quality.offsamples = 0
+
+
+def use_lowpoly_robot(model: mujoco.MjModel) -> None:
+    """Draw robot bodies with their collision meshes, recoloured like their visual meshes.
+
+    Only ``geom_group`` and ``geom_rgba`` change, which physics never reads.
+    """
+    robot_bodies = {
+        b for b in range(model.nbody)
+        if mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b).startswith(ROBOT_PREFIXES)
+    }
+    colour: dict[int, np.ndarray] = {}
+    for g in range(model.ngeom):
+        body = int(model.geom_bodyid[g])
+        if body in robot_bodies and model.geom_group[g] == VISUAL_GROUP:
+            mat = model.geom_matid[g]
+            rgba = model.mat_rgba[mat] if mat >= 0 else model.geom_rgba[g]
+            colour.setdefault(body, np.array(rgba))
+            model.geom_group[g] = HIDDEN_GROUP
+    for g in range(model.ngeom):
+        body = int(model.geom_bodyid[g])
+        if body in robot_bodies and model.geom_group[g] == COLLISION_GROUP:
+            model.geom_rgba[g] = colour.get(body, (0.85, 0.85, 0.87, 1.0))
+            model.geom_group[g] = VISUAL_GROUP
+
+
+class SceneRenderer:
+    """Renders named cameras of one MuJoCo model/data pair to upright uint8 images."""
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, height: int, width: int,
+                 robot_mesh: str = "lowpoly", reflections: bool = False):
+        if robot_mesh not in ROBOT_MESHES:
+            raise ValueError(f"robot_mesh must be one of {ROBOT_MESHES}, got {robot_mesh!r}")
+        make_fast(model)
+        if robot_mesh == "lowpoly":
+            use_lowpoly_robot(model)
+        self.model, self.data = model, data
+        try:
+            self._renderer = mujoco.Renderer(model, height=height, width=width)
+        except Exception as exc:  # GL context creation fails in many ways; name the fix
+            backend = os.environ.get("MUJOCO_GL", "?")
+            raise RuntimeError(
+                f"could not create a {backend} OpenGL context ({exc}). Install "
+                f"{GL_PACKAGES.get(backend, 'a headless GL library')} or set MUJOCO_GL=osmesa "
+                f"with {GL_PACKAGES['osmesa']} installed"
+            ) from exc
+        self._option = mujoco.MjvOption()
+        self._option.geomgroup[:] = 0
+        self._option.geomgroup[VISUAL_GROUP] = 1
+        self._option.geomgroup[2] = 1
+        self._reflections = reflections
+
+    def render(self, camera: str) -> np.ndarray:
+        self._renderer.update_scene(self.data, camera=camera, scene_option=self._option)
+        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = self._reflections
+        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
+        return self._renderer.render().copy()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

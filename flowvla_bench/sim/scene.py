@@ -1,0 +1,281 @@
+"""A robosuite environment built from one BDDL task: table arena, Panda, objects, fixtures.
+
+It follows robosuite's hooks (``_load_model``, ``_setup_references``, ``_reset_internal``,
+``_check_success``) and only orchestrates: objects come from ``objects``, predicates from
+``predicates``, images from ``rendering``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flowvla_bench.sim import rendering  # noqa: F401  (selects the GL backend first)
+from flowvla_bench.sim.bddl import TaskSpec
+from flowvla_bench.sim.objects import ObjectInfo, object_info
+
+import mujoco  # noqa: E402
+from robosuite.controllers import load_composite_controller_config  # noqa: E402
+from robosuite.environments.manipulation.manipulation_env import ManipulationEnv  # noqa: E402
+from robosuite.models.arenas import TableArena  # noqa: E402
+from robosuite.models.tasks import ManipulationTask  # noqa: E402
+from robosuite.utils.mjcf_utils import array_to_string  # noqa: E402
+from robosuite.utils.placement_samplers import UniformRandomSampler  # noqa: E402
+
+TABLE = "main_table"
+TABLE_SIZE = (1.0, 1.2, 0.05)
+TABLE_TOP = np.array((0.0, 0.0, 0.8))
+CAMERAS = {"agentview": "agentview", "eye_in_hand": "robot0_eye_in_hand"}
+# LIBERO-like front view: across the table, looking back at the robot, from above.
+AGENTVIEW_POS = (0.5, 0.0, 1.8)
+AGENTVIEW_TARGET = (-0.2, 0.0, 0.8)
+
+
+@dataclass
+class Entity:
+    """An object or fixture instance of the task, with its compiled ids."""
+
+    name: str
+    category: str
+    info: ObjectInfo
+    model: object
+    body_id: int = -1
+
+
+@dataclass(frozen=True)
+class RegionFrame:
+    """A BDDL region resolved to a box in the world: centre, rotation, xy half-extents."""
+
+    owner: str  # entity whose contact counts as touching the region (or TABLE)
+    pos: np.ndarray
+    rot: np.ndarray
+    half: np.ndarray
+
+
+def look_at_quat(pos, target) -> np.ndarray:
+    """MuJoCo camera quaternion (w, x, y, z) looking from ``pos`` at ``target``, z up."""
+    forward = np.asarray(target, float) - np.asarray(pos, float)
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, (0.0, 0.0, 1.0))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.column_stack([right, up, -forward]).flatten())
+    return quat
+
+
+def _yaw_quat(yaw: float) -> np.ndarray:
+    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+
+class BDDLScene(ManipulationEnv):
+    """The physical scene of one task. Observations and spaces live in ``envs``."""
+
+    table_top_z = float(TABLE_TOP[2])
+
+    def __init__(self, task: TaskSpec, control_freq: int = 20, **kwargs):
+        self.task = task
+        self.entities = {
+            name: Entity(name, cat, object_info(cat), object_info(cat).build(name))
+            for name, cat in {**task.fixtures, **task.objects}.items()
+            if cat != "table"
+        }
+        super().__init__(
+            robots="Panda",
+            controller_configs=load_composite_controller_config(robot="Panda"),
+            initialization_noise=None,
+            use_camera_obs=False,
+            has_renderer=False,
+            has_offscreen_renderer=False,
+            control_freq=control_freq,
+            horizon=10**9,  # time limits belong to gymnasium's TimeLimit
+            ignore_done=True,
+            hard_reset=False,
+            **kwargs,
+        )
+
+    # ------------------------------------------------------------------ model
+    def _load_model(self):
+        super()._load_model()
+        robot = self.robots[0].robot_model
+        robot.set_base_xpos(robot.base_xpos_offset["table"](TABLE_SIZE[0]))
+        arena = TableArena(table_full_size=TABLE_SIZE, table_offset=TABLE_TOP)
+        arena.set_origin([0, 0, 0])
+        arena.set_camera("agentview", pos=list(AGENTVIEW_POS),
+                         quat=list(look_at_quat(AGENTVIEW_POS, AGENTVIEW_TARGET)))
+        for fact in self.task.init:
+            ent = self.entities.get(fact.args[0])
+            if fact.predicate == "On" and ent is not None and ent.info.fixture:
+                self._place_fixture(ent, self.task.regions[fact.args[1]])
+        self.model = ManipulationTask(
+            mujoco_arena=arena,
+            mujoco_robots=[robot],
+            mujoco_objects=[e.model for e in self.entities.values()],
+        )
+
+    def _place_fixture(self, ent: Entity, region) -> None:
+        """Fixtures are part of the model: placed once at their region's centre and mean yaw."""
+        x0, y0, x1, y1 = region.ranges[0]
+        yaw = float(np.mean(region.yaw_rotation[0])) if region.yaw_rotation else 0.0
+        pos = TABLE_TOP + np.array([(x0 + x1) / 2, (y0 + y1) / 2, -ent.model.bottom_offset[2]])
+        root = ent.model.get_obj()
+        root.set("pos", array_to_string(pos))
+        root.set("quat", array_to_string(_yaw_quat(yaw)))
+
+    def _setup_references(self):
+        super()._setup_references()
+        m = self.sim.model._model
+        self.mj_model, self.mj_data = m, self.sim.data._data
+        self.names = list(self.entities)
+        # geom -> entity index (-1: table, -2: robot or anything else)
+        self.geom_owner = np.full(m.ngeom, -2, dtype=np.int64)
+        for i, ent in enumerate(self.entities.values()):
+            ent.body_id = m.body(ent.model.root_body).id
+            for g in range(m.ngeom):
+                if self._is_descendant(int(m.geom_bodyid[g]), ent.body_id):
+                    self.geom_owner[g] = i
+        table_body = m.body("table").id
+        self.geom_owner[m.geom_bodyid == table_body] = -1
+        gripper = self.robots[0].gripper["right"]
+        self.finger_geoms = {
+            side: {m.geom(n).id for n in gripper.important_geoms[side]}
+            for side in ("left_finger", "right_finger")
+        }
+
+    def _is_descendant(self, body: int, root: int) -> bool:
+        m = self.sim.model._model
+        while body > 0:
+            if body == root:
+                return True
+            body = int(m.body_parentid[body])
+        return False
+
+    def _reset_internal(self):
+        super()._reset_internal()  # robot to its initial joint positions; objects stay put
+
+    def reward(self, action=None) -> float:
+        return float(self._check_success())
+
+    def _check_success(self) -> bool:
+        from flowvla_bench.sim.predicates import goal_satisfied
+
+        return goal_satisfied(self)
+
+    # ------------------------------------------------------------------ queries
+    def entity(self, name: str) -> Entity:
+        if name not in self.entities:
+            raise ValueError(f"unknown object {name!r}; the task has: {', '.join(self.entities)}")
+        return self.entities[name]
+
+    def body_pos(self, name: str) -> np.ndarray:
+        return self.mj_data.xpos[self.entity(name).body_id].copy()
+
+    def body_mat(self, name: str) -> np.ndarray:
+        return self.mj_data.xmat[self.entity(name).body_id].reshape(3, 3).copy()
+
+    def joint_qpos(self, name: str, joint: str) -> float:
+        return float(self.mj_data.joint(f"{name}_{joint}").qpos[0])
+
+    def set_joint_qpos(self, name: str, joint: str, value: float) -> None:
+        self.mj_data.joint(f"{name}_{joint}").qpos[0] = value
+
+    def region(self, full_name: str) -> RegionFrame:
+        """Resolve a region: table regions from their ranges, others from the owner's site."""
+        spec = self.task.regions.get(full_name)
+        if spec is not None and spec.target == TABLE:
+            x0, y0, x1, y1 = spec.ranges[0]
+            centre = TABLE_TOP + np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
+            return RegionFrame(TABLE, centre, np.eye(3), np.array([(x1 - x0) / 2, (y1 - y0) / 2]))
+        owner = spec.target if spec is not None else self._owner_of(full_name)
+        site = self.mj_model.site(full_name)
+        return RegionFrame(
+            owner,
+            self.mj_data.site_xpos[site.id].copy(),
+            self.mj_data.site_xmat[site.id].reshape(3, 3).copy(),
+            np.array(site.size[:2]),
+        )
+
+    def _owner_of(self, full_name: str) -> str:
+        for name in sorted(self.entities, key=len, reverse=True):
+            if full_name.startswith(name + "_"):
+                return name
+        raise ValueError(f"region {full_name!r} belongs to no object of the task")
+
+    def contacts(self) -> set[tuple[int, int]]:
+        """Unordered pairs of owners in contact (entity index, -1 table, -2 robot/other)."""
+        n = self.mj_data.ncon
+        if n == 0:
+            return set()
+        g1 = self.geom_owner[self.mj_data.contact.geom1[:n]]
+        g2 = self.geom_owner[self.mj_data.contact.geom2[:n]]
+        return {(min(a, b), max(a, b)) for a, b in zip(g1.tolist(), g2.tolist()) if a != b}
+
+    def owner_index(self, name: str) -> int:
+        return -1 if name == TABLE else self.names.index(name)
+
+    def in_contact(self, a: str, b: str) -> bool:
+        ia, ib = self.owner_index(a), self.owner_index(b)
+        return (min(ia, ib), max(ia, ib)) in self.contacts()
+
+    def is_grasped(self, name: str) -> bool:
+        """Both fingers touch the object (robosuite's grasp criterion)."""
+        idx = self.owner_index(name)
+        touched = {side: False for side in self.finger_geoms}
+        c = self.mj_data.contact
+        for k in range(self.mj_data.ncon):
+            a, b = int(c.geom1[k]), int(c.geom2[k])
+            for side, geoms in self.finger_geoms.items():
+                if (a in geoms and self.geom_owner[b] == idx) or (b in geoms and self.geom_owner[a] == idx):
+                    touched[side] = True
+        return all(touched.values())
+
+    # ------------------------------------------------------------------ placement
+    def sample_placement(self, rng: np.random.Generator) -> None:
+        """Place every movable object by its init facts (fixture joints first), then forward."""
+        for fact in self.task.init:
+            if fact.predicate in ("Open", "Close", "TurnOn", "TurnOff"):
+                self._apply_joint_fact(fact.predicate, fact.args[0], rng)
+        mujoco.mj_forward(self.mj_model, self.mj_data)
+        placed: dict[str, tuple] = {}
+        pending = [f for f in self.task.init if f.predicate in ("On", "In")
+                   and f.args[0] in self.entities and not self.entities[f.args[0]].info.fixture]
+        for _ in range(len(pending) + 1):  # objects on other objects wait for their support
+            for fact in list(pending):
+                obj, target = fact.args
+                if target in self.entities and not self.entities[target].info.fixture:
+                    if target not in placed:
+                        continue
+                    sampler = self._sampler(obj, (-0.005, 0.005), (-0.005, 0.005), rng)
+                    placed.update(sampler.sample(fixtures=placed, reference=target, on_top=True))
+                else:
+                    frame = self.region(target)
+                    xr = (-frame.half[0], frame.half[0]) if frame.owner == TABLE else (-0.01, 0.01)
+                    yr = (-frame.half[1], frame.half[1]) if frame.owner == TABLE else (-0.01, 0.01)
+                    sampler = self._sampler(obj, xr, yr, rng)
+                    placed.update(sampler.sample(
+                        fixtures=placed, reference=tuple(frame.pos), on_top=True))
+                pending.remove(fact)
+        if pending:
+            raise ValueError(f"{self.task.path}: cannot resolve placement of {pending}")
+        for name, (pos, quat, model) in placed.items():
+            self.sim.data.set_joint_qpos(model.joints[0], np.concatenate([pos, quat]))
+        mujoco.mj_forward(self.mj_model, self.mj_data)
+
+    def _sampler(self, obj: str, x_range, y_range, rng) -> UniformRandomSampler:
+        return UniformRandomSampler(
+            name=f"{obj}_sampler", mujoco_objects=self.entity(obj).model,
+            x_range=x_range, y_range=y_range, rotation=None,
+            ensure_object_boundary_in_range=False, ensure_valid_placement=True,
+            z_offset=0.002, rng=rng,  # drop from 2 mm, and clears the stacking check
+
+        )
+
+    def _apply_joint_fact(self, predicate: str, region_or_obj: str, rng: np.random.Generator):
+        owner = self._owner_of(region_or_obj) if region_or_obj not in self.entities else region_or_obj
+        info = self.entities[owner].info
+        region = region_or_obj[len(owner) + 1:]
+        joint = info.joints.get(region) or next(iter(info.joints.values()))
+        lo, hi = {"Open": (0.12, 0.14), "Close": (0.0, 0.0),
+                  "TurnOn": (1.0, 1.2), "TurnOff": (0.0, 0.0)}[predicate]
+        self.set_joint_qpos(owner, joint, float(rng.uniform(lo, hi)))

@@ -1,0 +1,1 @@
+"""Task files (BDDL) and their fixed initial states, shipped as package data."""
