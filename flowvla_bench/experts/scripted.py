@@ -8,6 +8,7 @@ waypoint is reached (or after a step budget, so a stuck expert still terminates)
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from typing import Callable
 
@@ -22,13 +23,17 @@ OPEN, CLOSE = -1.0, 1.0
 R_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 FINGER_HALF_OPEN = 0.04  # m, pad centre to gripper centre when open
 FINGERTIP_BELOW_SITE = 0.012  # m, fingertip bottom below the grip site
+# The hand (palm) footprint: long along the finger axis, its bottom above the grip site.
+HAND_HALF_LENGTH, HAND_HALF_WIDTH, HAND_ABOVE_SITE = 0.10, 0.03, 0.03
 KP_POS, KP_ROT = 12.0, 2.0
 OSC_ROT_MAX = 0.5  # rad per unit action (robosuite's OSC_POSE default)
-
-
-def _gripper_yaw(direction: float) -> float:
-    """Yaw that closes the fingers along ``direction``; the gripper is symmetric under pi."""
-    return float((direction - np.pi / 2 + np.pi / 2) % np.pi - np.pi / 2)
+# A phase whose error has not shrunk by STALL_PROGRESS in STALL_STEPS steps is blocked
+# (e.g. the held object already rests on its support): move on.
+STALL_PROGRESS, STALL_STEPS = 0.001, 10
+MAX_GRASPS = 4  # grasp attempts per object
+Q7_SAFE = 2.3  # rad; the Panda's wrist joint limit is 2.9
+COMFORT_REACH = 0.55  # m from the robot base, in the horizontal plane
+logger = logging.getLogger(__name__)
 
 
 @dataclass
@@ -37,6 +42,8 @@ class Phase:
     target: Callable[[], np.ndarray]  # eef waypoint, evaluated every step
     gripper: float
     tol: float = 0.006
+    speed: float = 1.0  # largest position action norm
+    ends_on_stall: bool = False  # for moves into contact: blocked means done
     min_steps: int = 0
     max_steps: int = 80
 
@@ -48,25 +55,45 @@ class PickPlace:
         self.scene, self.obj, self.target = scene, obj, target
         ent = scene.entity(obj)
         self.info, self.half_h = ent.info, -float(ent.model.bottom_offset[2])
-        centre = scene.body_pos(obj)
-        self.yaw, self.grip_xy = self._plan_grasp(centre)
-        grip_z = centre[2] - self.half_h + self.info.grasp_height
-        self.grip = np.array([*self.grip_xy, grip_z])
-        self.offset = None  # object centre minus eef, measured once grasped
-        eef = self.eef()
-        self.travel_z = max(eef[2], grip_z + 0.10, self._support_top() + 2 * self.half_h + 0.12)
+        self.tried: list[float] = []  # grasp directions already tried
+        self._plan()
+        self.travel_z = max(self.eef()[2], self.grip[2] + 0.10,
+                            self._support_top() + 2 * self.half_h + 0.12)
         self.phases = [
-            Phase("rise", lambda: np.array([*eef[:2], self.travel_z]), OPEN, tol=0.02),
+            Phase("rise", lambda: np.array([*self.rise_xy, self.travel_z]), OPEN, tol=0.02),
             Phase("approach", lambda: np.array([*self.grip[:2], self.travel_z]), OPEN, tol=0.01),
-            Phase("descend", lambda: self.grip, OPEN, tol=0.004),
+            Phase("descend", lambda: self.grip, OPEN, tol=0.004, speed=0.5,
+                  ends_on_stall=True),
             Phase("close", lambda: self.grip, CLOSE, tol=1.0, min_steps=10, max_steps=10),
-            Phase("lift", self._lift_target, CLOSE, tol=0.02),
+            Phase("lift", lambda: np.array([*self.grip[:2], self.travel_z]), CLOSE, tol=0.02),
             Phase("carry", lambda: self._place_target(above=True), CLOSE, tol=0.008),
-            Phase("lower", lambda: self._place_target(above=False), CLOSE, tol=0.005),
-            Phase("release", lambda: self._place_target(above=False), OPEN, tol=1.0,
-                  min_steps=8, max_steps=8),
-            Phase("retreat", self._retreat_target, OPEN, tol=0.02, max_steps=30),
+            Phase("lower", lambda: self._place_target(above=False), CLOSE, tol=0.005,
+                  speed=0.5, ends_on_stall=True),
+            Phase("release", lambda: self.hold, OPEN, tol=1.0, min_steps=8, max_steps=8),
+            Phase("retreat", lambda: self.hold + [0, 0, 0.10], OPEN, tol=0.02, max_steps=30),
         ]
+
+    def _plan(self) -> None:
+        centre = self.scene.body_pos(self.obj)
+        self.start_z = centre[2]
+        self.rise_xy = self.eef()[:2]
+        self.yaw, grip_xy = self._plan_grasp(centre)
+        grip_z = centre[2] - self.half_h + self.info.grasp_height
+        self.grip = np.array([*grip_xy, grip_z])
+
+    def after(self, phase: str) -> str | None:
+        """Called when a phase ends; returns the phase to jump to, if not the next."""
+        if phase == "lower":
+            self.hold = self.eef()  # release and retreat from where the object was set down
+        held = self.scene.is_grasped(self.obj)
+        lifted = self.scene.body_pos(self.obj)[2] - self.start_z > 0.03
+        missed = phase == "lift" and not (held and lifted)
+        dropped = phase in ("carry", "lower") and not held
+        if (missed or dropped) and len(self.tried) < MAX_GRASPS:
+            logger.debug("%s: grasp lost after %s; retrying from another side", self.obj, phase)
+            self._plan()
+            return "rise"
+        return None
 
     # --------------------------------------------------------------- geometry
     def eef(self) -> np.ndarray:
@@ -74,24 +101,54 @@ class PickPlace:
         return self.scene.mj_data.site_xpos[robot.eef_site_id["right"]].copy()
 
     def _plan_grasp(self, centre: np.ndarray) -> tuple[float, np.ndarray]:
-        """Pick the grasp direction whose finger footprints are free, nearest the robot side."""
+        """Pick a grasp direction whose finger footprints are free, preferring grip points at
+        a comfortable reach from the robot base (the Panda tracks poorly when folded)."""
         if self.info.grasp != "rim":
             return 0.0, centre[:2].copy()
         base = self.scene.robots[0].base_pos[:2]
-        toward_robot = np.arctan2(*(base - centre[:2])[::-1])
-        angles = toward_robot + np.deg2rad(np.arange(0, 360, 30))
-        angles = sorted(angles, key=lambda a: abs(np.angle(np.exp(1j * (a - toward_robot)))))
         r = self.info.grasp_offset
+
+        def reach_cost(a: float) -> float:
+            grip = centre[:2] + r * np.array([np.cos(a), np.sin(a)])
+            return abs(np.linalg.norm(grip - base) - COMFORT_REACH)
+
+        angles = sorted(np.deg2rad(np.arange(0, 360, 30)), key=reach_cost)
         tip_z = centre[2] - self.half_h + self.info.grasp_height - FINGERTIP_BELOW_SITE
+        angles = [a for a in angles if not any(abs(np.angle(np.exp(1j * (a - b)))) < 0.1
+                                                for b in self.tried)] or angles
         for a in angles:
             u = np.array([np.cos(a), np.sin(a)])
             t = np.array([-u[1], u[0]])
-            outer = [centre[:2] + (r + FINGER_HALF_OPEN + 0.008) * u + s * 0.012 * t
-                     for s in (-1, 0, 1)]
-            if all(self._free_above(p, tip_z) for p in outer):
-                return _gripper_yaw(a), centre[:2] + r * u
-        a = toward_robot
-        return _gripper_yaw(a), centre[:2] + r * np.array([np.cos(a), np.sin(a)])
+            grip = centre[:2] + r * u
+            fingers = [grip + (FINGER_HALF_OPEN + 0.008) * u + s * 0.014 * t for s in (-1, 0, 1)]
+            hand = [grip + s * HAND_HALF_LENGTH * u + w * HAND_HALF_WIDTH * t
+                    for s in (-1, -0.5, 0.5, 1) for w in (-1, 1)]
+            if all(self._free_above(p, tip_z) for p in fingers) and all(
+                    self._free_above(p, tip_z + FINGERTIP_BELOW_SITE + HAND_ABOVE_SITE)
+                    for p in hand):
+                self.tried.append(a)
+                return self._gripper_yaw(a, centre), centre[:2] + r * u
+        a = angles[0]
+        self.tried.append(a)
+        return self._gripper_yaw(a, centre), centre[:2] + r * np.array([np.cos(a), np.sin(a)])
+
+    def _gripper_yaw(self, direction: float, centre: np.ndarray) -> float:
+        """Yaw that closes the fingers along ``direction``. The gripper is symmetric under pi,
+        so of the equivalent yaws take the one that keeps the wrist joint (q7) mid-range:
+        pointing down, q7 moves by roughly (change of base yaw q1) - (change of eef yaw)."""
+        robot, data = self.scene.robots[0], self.scene.mj_data
+        q = data.qpos[robot._ref_joint_pos_indexes]
+        finger_axis = data.site_xmat[robot.eef_site_id["right"]].reshape(3, 3)[:, 0]
+        yaw_now = np.arctan2(-finger_axis[0], finger_axis[1])
+        base = robot.base_pos[:2]
+        q1_change = np.arctan2(centre[1] - base[1], centre[0] - base[0]) - q[0]
+        yaw0 = direction - np.pi / 2
+
+        def cost(yaw: float) -> float:  # least rotation, unless it drives q7 to its limit
+            q7 = q[6] + q1_change - (yaw - yaw_now)
+            return abs(yaw - yaw_now) + 3.0 * max(0.0, abs(q7) - Q7_SAFE)
+
+        return float(min((yaw0 + k * np.pi for k in range(-3, 4)), key=cost))
 
     def _free_above(self, xy: np.ndarray, z: float) -> bool:
         """No geom other than the robot's between ``z`` and 15 cm above it at ``xy``."""
@@ -113,22 +170,15 @@ class PickPlace:
             return self.scene.body_pos(self.target)[:2]
         return self.scene.region(self.target).pos[:2]
 
-    def _lift_target(self) -> np.ndarray:
-        if self.offset is None:
-            self.offset = self.scene.body_pos(self.obj) - self.eef()
-        return np.array([*self.grip[:2], self.travel_z])
 
     def _place_target(self, above: bool) -> np.ndarray:
-        obj_z = self.travel_z if above else self._support_top() + self.half_h + 0.008
-        eef = np.array([*(self._target_xy() - self.offset[:2]), obj_z - self.offset[2]])
-        if above:
-            eef[2] = self.travel_z
-        return eef
+        """Where the eef must be for the held object to sit on the target; the grip offset
+        is re-measured every step, so slip in the grasp is corrected."""
+        offset = self.scene.body_pos(self.obj) - self.eef()
+        obj_z = self._support_top() + self.half_h + 0.008
+        z = self.travel_z if above else obj_z - offset[2]
+        return np.array([*(self._target_xy() - offset[:2]), z])
 
-    def _retreat_target(self) -> np.ndarray:
-        target = self._place_target(above=False)
-        target[2] += 0.10
-        return target
 
 
 class ScriptedExpert:
@@ -158,19 +208,30 @@ class ScriptedExpert:
                 return np.array([0, 0, 0, 0, 0, 0, OPEN])
             fact = self._facts.pop(0)
             self._skill = PickPlace(self.scene, *fact.args)
-            self._phase, self._steps = 0, 0
+            self._phase, self._steps, self._best, self._best_step = 0, 0, np.inf, 0
         skill = self._skill
         phase = skill.phases[self._phase]
         eef = skill.eef()
         target = phase.target()
         action = np.zeros(7)
-        action[:3] = np.clip(KP_POS * (target - eef), -1, 1)
+        move = KP_POS * (target - eef)
+        action[:3] = move * min(1.0, phase.speed / max(np.linalg.norm(move), 1e-9))
         action[3:6] = np.clip(KP_ROT * self._rot_error(skill.yaw) / OSC_ROT_MAX, -1, 1)
         action[6] = phase.gripper
         self._steps += 1
-        reached = np.linalg.norm(target - eef) < phase.tol and self._steps >= phase.min_steps
-        if reached or self._steps >= phase.max_steps:
-            self._phase, self._steps = self._phase + 1, 0
+        error = float(np.linalg.norm(target - eef))
+        if error < self._best - STALL_PROGRESS:
+            self._best, self._best_step = error, self._steps
+        stalled = phase.ends_on_stall and self._steps - self._best_step >= STALL_STEPS
+        reached = error < phase.tol and self._steps >= phase.min_steps
+        dropped = phase.name in ("carry", "lower") and not self.scene.is_grasped(skill.obj)
+        if reached or stalled or dropped or self._steps >= phase.max_steps:
+            logger.debug("%s: %s ended after %d steps (error %.4f, stalled %s)",
+                         skill.obj, phase.name, self._steps, error, stalled)
+            jump = skill.after(phase.name)
+            names = [p.name for p in skill.phases]
+            self._phase = names.index(jump) if jump else self._phase + 1
+            self._steps, self._best, self._best_step = 0, np.inf, 0
             if self._phase == len(skill.phases):
                 self._skill = None
         return action

@@ -140,7 +140,7 @@ def _fixture(category: str) -> Callable[[str], MujocoObject]:
 
 CATEGORIES: dict[str, ObjectInfo] = {
     "akita_black_bowl": ObjectInfo(akita_black_bowl, grasp="rim", grasp_offset=0.047,
-                                   grasp_height=0.028),
+                                   grasp_height=0.033),
     "plate": ObjectInfo(plate, grasp="rim", grasp_offset=0.084, grasp_height=0.01),
     "ramekin": ObjectInfo(ramekin, grasp="rim", grasp_offset=0.041, grasp_height=0.035),
     "cookie_box": ObjectInfo(cookie_box, grasp="body", grasp_height=0.035),

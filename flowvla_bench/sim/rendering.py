@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import ctypes.util
 import os
+import weakref
 
 GL_PACKAGES = {"egl": "libegl1 libegl-mesa0", "osmesa": "libosmesa6"}
 
@@ -91,6 +92,8 @@ class SceneRenderer:
                 f"{GL_PACKAGES.get(backend, 'a headless GL library')} or set MUJOCO_GL=osmesa "
                 f"with {GL_PACKAGES['osmesa']} installed"
             ) from exc
+        # Free the GL context before interpreter teardown, or EGL prints a traceback at exit.
+        self._finalizer = weakref.finalize(self, self._renderer.close)
         self._option = mujoco.MjvOption()
         self._option.geomgroup[:] = 0
         self._option.geomgroup[VISUAL_GROUP] = 1
@@ -104,6 +107,4 @@ class SceneRenderer:
         return self._renderer.render().copy()
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._finalizer()

@@ -250,8 +250,9 @@ class BDDLScene(ManipulationEnv):
                     placed.update(sampler.sample(fixtures=placed, reference=target, on_top=True))
                 else:
                     frame = self.region(target)
-                    xr = (-frame.half[0], frame.half[0]) if frame.owner == TABLE else (-0.01, 0.01)
-                    yr = (-frame.half[1], frame.half[1]) if frame.owner == TABLE else (-0.01, 0.01)
+                    # table regions span their ranges; object regions jitter by 5 mm
+                    jitter = frame.half if frame.owner == TABLE else np.array([0.005, 0.005])
+                    xr, yr = (-jitter[0], jitter[0]), (-jitter[1], jitter[1])
                     sampler = self._sampler(obj, xr, yr, rng)
                     placed.update(sampler.sample(
                         fixtures=placed, reference=tuple(frame.pos), on_top=True))
@@ -276,6 +277,6 @@ class BDDLScene(ManipulationEnv):
         info = self.entities[owner].info
         region = region_or_obj[len(owner) + 1:]
         joint = info.joints.get(region) or next(iter(info.joints.values()))
-        lo, hi = {"Open": (0.12, 0.14), "Close": (0.0, 0.0),
+        lo, hi = {"Open": (0.15, 0.155), "Close": (0.0, 0.0),
                   "TurnOn": (1.0, 1.2), "TurnOff": (0.0, 0.0)}[predicate]
         self.set_joint_qpos(owner, joint, float(rng.uniform(lo, hi)))

@@ -6,8 +6,7 @@
     <body>
       <body name="object">
         <geom group="0" name="base" type="box" pos="0 0 0" size="0.1 0.1 0.015" rgba="0.22 0.22 0.24 1" condim="4" friction="1 0.005 0.0001" density="800"/>
-        <geom group="0" name="burner" type="cylinder" pos="0 0 0.0155" size="0.065 0.001" rgba="0.05 0.05 0.05 1" condim="4" friction="1 0.005 0.0001" density="800"/>
-        <geom group="0" name="burner_ring" type="cylinder" pos="0 0 0.0165" size="0.045 0.0005" rgba="0.45 0.08 0.05 1" contype="0" conaffinity="0" condim="4" friction="1 0.005 0.0001" density="800"/>
+        <geom group="0" name="burner" type="cylinder" pos="0 0 0.0155" size="0.065 0.001" rgba="0.35 0.07 0.05 1" condim="4" friction="1 0.005 0.0001" density="800"/>
         <site name="cook_region" pos="0 0 0.017" size="0.06 0.06 0.001" type="box" rgba="0 0 0 0"/>
         <body name="knob" pos="0.105 0.06 0">
           <joint name="knob" type="hinge" axis="1 0 0" range="0 1.57" damping="0.05" frictionloss="0.02" limited="true"/>

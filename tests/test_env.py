@@ -1,0 +1,151 @@
+"""The Gymnasium API: registration, spaces, determinism, bad input, instability."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import flowvla_bench  # noqa: F401  (registers the ids)
+from flowvla_bench.envs.registration import register_envs
+
+ALL_IDS = register_envs()
+
+
+@pytest.fixture(scope="module")
+def env():
+    env = gym.make("FlowVLA/LiberoSpatial-v0")
+    yield env
+    env.close()
+
+
+def test_suite_and_per_task_ids_are_registered():
+    assert "FlowVLA/LiberoSpatial-v0" in ALL_IDS
+    assert [i for i in ALL_IDS if i.startswith("FlowVLA/LiberoSpatial-T")] == [
+        f"FlowVLA/LiberoSpatial-T{i:02d}-v0" for i in range(10)]
+    assert gym.spec("FlowVLA/LiberoSpatial-v0").max_episode_steps == 220
+
+
+@pytest.mark.parametrize("env_id", ALL_IDS)
+def test_check_env_passes(env_id):
+    env = gym.make(env_id, camera_size=64)
+    try:
+        check_env(env.unwrapped, skip_render_check=True)
+    finally:
+        env.close()
+
+
+def test_observation_layout_and_info_keys(env):
+    obs, info = env.reset(seed=0, options={"task": 3, "init_state": 7})
+    assert obs["agentview_rgb"].shape == (128, 128, 3) and obs["agentview_rgb"].dtype == np.uint8
+    assert obs["eye_in_hand_rgb"].shape == (128, 128, 3)
+    assert obs["proprio"].shape == (8,) and obs["proprio"].dtype == np.float32
+    assert info["instruction"] == env.unwrapped.instruction
+    assert info["instruction"].startswith("pick up the black bowl on the cookie box")
+    assert (info["task_index"], info["init_state"]) == (3, 7)
+    _, reward, terminated, truncated, info = env.step(np.zeros(7))
+    assert info["is_success"] is False and info["success"] is False and reward == 0.0
+
+
+def test_images_are_upright(env):
+    obs, _ = env.reset(options={"task": 0, "init_state": 0})
+    view = obs["agentview_rgb"].astype(float).mean(axis=2)
+    # The near table edge (white) is at the bottom; the floor and robot are at the top.
+    assert view[-8:].mean() > view[:8].mean() + 20
+    wrist = obs["eye_in_hand_rgb"].astype(float).mean(axis=2)
+    # The (dark) fingers enter the wrist view from the bottom edge.
+    assert wrist[-6:].mean() < wrist[:6].mean() - 40
+
+
+def test_same_seed_same_actions_bit_identical(env):
+    actions = np.random.default_rng(1).uniform(-1, 1, (15, 7))
+
+    def rollout():
+        obs, _ = env.reset(seed=123)
+        out = [obs]
+        for a in actions:
+            out.append(env.step(a)[0])
+        return out
+
+    first, second = rollout(), rollout()
+    for a, b in zip(first, second):
+        for key in a:
+            assert np.array_equal(a[key], b[key]), f"{key} differs between identical rollouts"
+
+
+def test_plain_seed_picks_task_and_state(env):
+    _, info_a = env.reset(seed=5)
+    _, info_b = env.reset(seed=5)
+    assert (info_a["task_index"], info_a["init_state"]) == (info_b["task_index"],
+                                                            info_b["init_state"])
+
+
+@pytest.mark.parametrize("bad, message", [
+    (np.full(7, np.nan), "finite"),
+    (np.array([0, 0, np.inf, 0, 0, 0, 0]), "finite"),
+    (np.zeros(6), "shape"),
+    (np.zeros((1, 7)), "shape"),
+])
+def test_bad_actions_raise_value_error(env, bad, message):
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=message):
+        env.step(bad)
+
+
+def test_out_of_range_action_is_clipped(env):
+    env.reset(seed=0, options={"task": 0, "init_state": 0})
+    obs_big = env.step(np.full(7, 5.0))[0]
+    env.reset(seed=0, options={"task": 0, "init_state": 0})
+    obs_one = env.step(np.ones(7))[0]
+    assert np.array_equal(obs_big["proprio"], obs_one["proprio"])
+
+
+def test_unknown_task_lists_valid_ones(env):
+    with pytest.raises(ValueError, match="valid tasks:.*between_plate_ramekin"):
+        env.reset(options={"task": "pick_up_the_spoon"})
+    with pytest.raises(ValueError, match="out of range"):
+        env.reset(options={"task": 10})
+    with pytest.raises(ValueError, match="init_state"):
+        env.reset(options={"init_state": 50})
+    with pytest.raises(ValueError, match="valid: task, init_state"):
+        env.reset(options={"variant": "x"})
+
+
+def test_unknown_suite_and_obs_mode():
+    from flowvla_bench.envs.task_env import TaskSuiteEnv
+
+    with pytest.raises(ValueError, match="valid suites"):
+        TaskSuiteEnv(suite="libero_nope")
+    with pytest.raises(ValueError, match="obs_mode"):
+        TaskSuiteEnv(obs_mode="depth")
+
+
+def test_instability_ends_episode_with_reason(env):
+    env.reset(seed=0, options={"task": 0, "init_state": 0})
+    scene = env.unwrapped.scene
+    scene.mj_data.qvel[:] = 1e12  # blow the state up
+    _, _, terminated, _, info = env.step(np.zeros(7))
+    assert terminated and "failure_reason" in info and not info["is_success"]
+
+
+def test_render_rgb_array_and_proprio_mode():
+    env = gym.make("FlowVLA/LiberoSpatial-T01-v0", render_mode="rgb_array", obs_mode="proprio",
+                   camera_size=64)
+    try:
+        obs, _ = env.reset(seed=0)
+        assert set(obs) == {"proprio"}
+        frame = env.render()
+        assert frame.shape == (64, 64, 3) and frame.dtype == np.uint8 and frame.std() > 5
+    finally:
+        env.close()
+
+
+def test_async_vector_env_steps():
+    envs = gym.make_vec("FlowVLA/LiberoSpatial-T02-v0", num_envs=2,
+                        vectorization_mode="async", camera_size=32)
+    try:
+        obs, info = envs.reset(seed=[0, 1])
+        assert obs["agentview_rgb"].shape == (2, 32, 32, 3)
+        obs, reward, term, trunc, info = envs.step(np.zeros((2, 7)))
+        assert reward.shape == (2,)
+    finally:
+        envs.close()

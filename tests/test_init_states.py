@@ -1,0 +1,42 @@
+"""Fixed initial states: present for every task, tied to the task file, stable, facts hold."""
+
+import numpy as np
+import pytest
+
+from flowvla_bench.envs.suites import INIT_STATES_PER_TASK
+from flowvla_bench.sim.bddl import load_bddl
+from flowvla_bench.sim.init_states import _stable, load_init_states, task_digest
+from flowvla_bench.sim.scene import BDDLScene
+
+
+@pytest.mark.parametrize("index", range(10))
+def test_every_task_has_50_stable_states(spatial, index):
+    scene = BDDLScene(load_bddl(spatial.task_files[index]))
+    try:
+        states = load_init_states(spatial.init_states_file(index), scene)
+        assert states.shape[0] == INIT_STATES_PER_TASK
+        assert len({s.tobytes() for s in states}) == INIT_STATES_PER_TASK, "duplicate states"
+        for i in (0, 17, 49):
+            scene.reset()
+            scene.sim.set_state_from_flattened(states[i])
+            scene.sim.forward()
+            assert _stable(scene) is None, f"state {i} of task {index}: {_stable(scene)}"
+    finally:
+        scene.close()
+
+
+def test_stale_states_are_refused(spatial, drawer_scene, tmp_path):
+    other = spatial.init_states_file(0)
+    with pytest.raises(ValueError, match="different task file"):
+        load_init_states(other, drawer_scene)
+    with pytest.raises(FileNotFoundError, match="init-states"):
+        load_init_states(tmp_path / "missing.init.npz", drawer_scene)
+
+
+def test_generation_is_deterministic(drawer_scene):
+    from flowvla_bench.sim.init_states import generate_init_states
+
+    a, _ = generate_init_states(drawer_scene, 2, seed=11)
+    b, _ = generate_init_states(drawer_scene, 2, seed=11)
+    assert np.array_equal(a, b)
+    assert len(task_digest(drawer_scene)) == 16
