@@ -46,11 +46,18 @@ def cmd_expert(args) -> None:
     suite = get_suite(args.suite)
     tasks = _tasks(args.tasks, len(suite.task_files))
     results = evaluate_experts(suite.name, tasks, args.trials, args.workers)
+    from flowvla_bench.provenance import provenance
+
+    prov = provenance()
+    for r in results:
+        r.update(prov)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         with open(args.out, "w") as f:
             f.writelines(json.dumps(r) + "\n" for r in results)
-    print(f"\nScripted expert on {suite.name} ({args.trials} init states per task)\n")
+    command = "flowvla-bench " + " ".join(sys.argv[1:])
+    print(f"\nScripted expert on {suite.name}, init states 0..{args.trials - 1} per task "
+          f"(`{command}`, flowvla-bench {prov['version']}, git {prov['git_sha']})\n")
     print(success_table(results))
 
 

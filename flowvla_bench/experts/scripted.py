@@ -30,6 +30,8 @@ OSC_ROT_MAX = 0.5  # rad per unit action (robosuite's OSC_POSE default)
 # A phase whose error has not shrunk by STALL_PROGRESS in STALL_STEPS steps is blocked
 # (e.g. the held object already rests on its support): move on.
 STALL_PROGRESS, STALL_STEPS = 0.001, 10
+RAY_TOP = 2.0  # m, rays for obstacle heights start here
+PLACE_CLEARANCE = 0.004  # m between the held object's bottom and its support at release
 MAX_GRASPS = 4  # grasp attempts per object
 Q7_SAFE = 2.3  # rad; the Panda's wrist joint limit is 2.9
 COMFORT_REACH = 0.55  # m from the robot base, in the horizontal plane
@@ -57,16 +59,15 @@ class PickPlace:
         self.info, self.half_h = ent.info, -float(ent.model.bottom_offset[2])
         self.tried: list[float] = []  # grasp directions already tried
         self._plan()
-        self.travel_z = max(self.eef()[2], self.grip[2] + 0.10,
-                            self._support_top() + 2 * self.half_h + 0.12)
         self.phases = [
-            Phase("rise", lambda: np.array([*self.rise_xy, self.travel_z]), OPEN, tol=0.02),
-            Phase("approach", lambda: np.array([*self.grip[:2], self.travel_z]), OPEN, tol=0.01),
+            Phase("rise", lambda: np.array([*self.rise_xy, self.approach_z]), OPEN, tol=0.02),
+            Phase("approach", lambda: np.array([*self.grip[:2], self.approach_z]), OPEN,
+                  tol=0.01),
             Phase("descend", lambda: self.grip, OPEN, tol=0.004, speed=0.5,
                   ends_on_stall=True),
             Phase("close", lambda: self.grip, CLOSE, tol=1.0, min_steps=10, max_steps=10),
-            Phase("lift", lambda: np.array([*self.grip[:2], self.travel_z]), CLOSE, tol=0.02),
-            Phase("carry", lambda: self._place_target(above=True), CLOSE, tol=0.008),
+            Phase("lift", lambda: np.array([*self.grip[:2], self.travel_z]), CLOSE, tol=0.008),
+            Phase("carry", lambda: self._place_target(above=True), CLOSE, tol=0.012),
             Phase("lower", lambda: self._place_target(above=False), CLOSE, tol=0.005,
                   speed=0.5, ends_on_stall=True),
             Phase("release", lambda: self.hold, OPEN, tol=1.0, min_steps=8, max_steps=8),
@@ -80,13 +81,19 @@ class PickPlace:
         self.yaw, grip_xy = self._plan_grasp(centre)
         grip_z = centre[2] - self.half_h + self.info.grasp_height
         self.grip = np.array([*grip_xy, grip_z])
+        # Travel heights clear every obstacle under the path: the open fingertips on the way
+        # to the grasp, the held object's bottom on the way to the target.
+        self.approach_z = max(self.grip[2] + 0.05, self._path_height(self.rise_xy, self.grip[:2])
+                              + FINGERTIP_BELOW_SITE + 0.03)
+        self.travel_z = max(self.grip[2] + 0.06, self._path_height(self.grip[:2],
+                            self._target_xy()) + self.info.grasp_height + 0.03)
 
     def after(self, phase: str) -> str | None:
         """Called when a phase ends; returns the phase to jump to, if not the next."""
         if phase == "lower":
             self.hold = self.eef()  # release and retreat from where the object was set down
         held = self.scene.is_grasped(self.obj)
-        lifted = self.scene.body_pos(self.obj)[2] - self.start_z > 0.03
+        lifted = self.scene.body_pos(self.obj)[2] - self.start_z > 0.02
         missed = phase == "lift" and not (held and lifted)
         dropped = phase in ("carry", "lower") and not held
         if (missed or dropped) and len(self.tried) < MAX_GRASPS:
@@ -150,14 +157,34 @@ class PickPlace:
 
         return float(min((yaw0 + k * np.pi for k in range(-3, 4)), key=cost))
 
-    def _free_above(self, xy: np.ndarray, z: float) -> bool:
-        """No geom other than the robot's between ``z`` and 15 cm above it at ``xy``."""
+    def _surface_z(self, xy: np.ndarray) -> float:
+        """Height of the highest geom at ``xy``, ignoring the robot and the held object."""
         m, d = self.scene.mj_model, self.scene.mj_data
-        start = np.array([xy[0], xy[1], z + 0.15])
+        ignore = {-2, self.scene.owner_index(self.obj)}
         geom = np.array([-1], dtype=np.int32)
         group = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)  # collision geoms only
-        dist = mujoco.mj_ray(m, d, start, np.array([0.0, 0.0, -1.0]), group, 1, -1, geom)
-        return dist < 0 or dist > 0.15 or self.scene.geom_owner[geom[0]] == -2
+        z = RAY_TOP
+        for _ in range(64):  # step past ignored geoms (each crossed geom: entry, exit)
+            dist = mujoco.mj_ray(m, d, np.array([xy[0], xy[1], z]), np.array([0.0, 0.0, -1.0]),
+                                 group, 1, -1, geom)
+            if dist < 0:
+                return self.scene.table_top_z
+            z -= dist
+            if self.scene.geom_owner[geom[0]] not in ignore:
+                return z
+            z -= 1e-4
+        return z
+
+    def _free_above(self, xy: np.ndarray, z: float) -> bool:
+        return self._surface_z(xy) < z
+
+    def _path_height(self, a: np.ndarray, b: np.ndarray) -> float:
+        """Highest obstacle under a 10 cm wide corridor from ``a`` to ``b``."""
+        u = (b - a) / max(np.linalg.norm(b - a), 1e-9)
+        side = np.array([-u[1], u[0]]) * 0.05
+        n = max(2, int(np.linalg.norm(b - a) / 0.02))
+        return max(self._surface_z(a + (b - a) * k / n + w * side)
+                   for k in range(n + 1) for w in (-1, 0, 1))
 
     def _support_top(self) -> float:
         if self.target in self.scene.entities:
@@ -175,7 +202,7 @@ class PickPlace:
         """Where the eef must be for the held object to sit on the target; the grip offset
         is re-measured every step, so slip in the grasp is corrected."""
         offset = self.scene.body_pos(self.obj) - self.eef()
-        obj_z = self._support_top() + self.half_h + 0.008
+        obj_z = self._support_top() + self.half_h + PLACE_CLEARANCE
         z = self.travel_z if above else obj_z - offset[2]
         return np.array([*(self._target_xy() - offset[:2]), z])
 

@@ -25,10 +25,14 @@ MAX_TRIES = 20  # candidates per state before giving up
 
 
 def task_digest(scene: BDDLScene) -> str:
-    """Ties stored states to the task text and the compiled model's layout."""
+    """Ties stored states to the task text and to the compiled model's physical layout."""
     m = scene.mj_model
-    key = f"{scene.task.text}|nq={m.nq}|nv={m.nv}|nbody={m.nbody}|ngeom={m.ngeom}"
-    return hashlib.sha256(key.encode()).hexdigest()[:16]
+    h = hashlib.sha256(scene.task.text.encode())
+    for array in (m.body_pos, m.body_quat, m.body_mass, m.geom_size, m.geom_pos, m.geom_quat,
+                  m.jnt_range, m.geom_friction):
+        h.update(np.ascontiguousarray(array).round(9).tobytes())
+    h.update(f"{m.nq},{m.nv},{m.opt.enableflags}".encode())
+    return h.hexdigest()[:16]
 
 
 def _stable(scene: BDDLScene) -> str | None:

@@ -103,7 +103,8 @@ def plate(name: str) -> MujocoObject:
     r, half_h = 0.09, 0.007
     geoms = [dict(type="cylinder", size=(r - 0.01, 0.003), pos=(0, 0, -half_h + 0.003),
                   rgba=(0.92, 0.92, 0.9, 1), name="base")]
-    geoms += _ring(20, r - 0.012, r, half_h, 0.0, (0.8, 0.82, 0.85, 1), "rim")
+    # the rim stops 1 mm above the table so only the base touches it (fewer contacts)
+    geoms += _ring(20, r - 0.012, r, half_h - 0.0005, 0.0005, (0.8, 0.82, 0.85, 1), "rim")
     return _composite(name, (r, r, half_h), geoms, density=600)
 
 
@@ -113,7 +114,7 @@ def ramekin(name: str) -> MujocoObject:
     white, blue = (0.95, 0.95, 0.93, 1), (0.15, 0.3, 0.75, 1)
     geoms = [dict(type="cylinder", size=(r - 0.005, 0.003), pos=(0, 0, -half_h + 0.003),
                   rgba=white, name="base")]
-    geoms += _ring(14, r - 0.008, r, half_h - 0.005, -0.005, white, "wall")
+    geoms += _ring(14, r - 0.008, r, half_h - 0.0055, -0.0045, white, "wall")
     geoms += _ring(14, r - 0.008, r, 0.005, half_h - 0.005, blue, "rim")
     return _composite(name, (r, r, half_h), geoms, density=800)
 

@@ -123,6 +123,12 @@ class BDDLScene(ManipulationEnv):
         root.set("pos", array_to_string(pos))
         root.set("quat", array_to_string(_yaw_quat(yaw)))
 
+    def _initialize_sim(self, xml_string=None):
+        super()._initialize_sim(xml_string)
+        # Without multi-point convex collision a flat cylinder base rests on one contact
+        # point, tilts and sinks 3 mm into the table.
+        self.sim.model._model.opt.enableflags |= mujoco.mjtEnableBit.mjENBL_MULTICCD
+
     def _setup_references(self):
         super()._setup_references()
         m = self.sim.model._model

@@ -19,7 +19,7 @@
           <geom group="0" name="top_wall_l" pos="0 0.122 -0.012" size="0.08 0.003 0.022" type="box" rgba="0.55 0.36 0.2 1" condim="4" friction="1 0.005 0.0001" density="500"/>
           <geom group="0" name="top_wall_r" pos="0 -0.122 -0.012" size="0.08 0.003 0.022" type="box" rgba="0.55 0.36 0.2 1" condim="4" friction="1 0.005 0.0001" density="500"/>
           <geom group="0" name="top_wall_b" pos="-0.077 0 -0.012" size="0.003 0.125 0.022" type="box" rgba="0.55 0.36 0.2 1" condim="4" friction="1 0.005 0.0001" density="500"/>
-          <geom group="0" name="top_front" pos="0.085 0 -0.009" size="0.005 0.132 0.029" rgba="0.62 0.42 0.24 1" type="box" condim="4" friction="1 0.005 0.0001" density="500"/>
+          <geom group="0" name="top_front" pos="0.085 0 -0.009" size="0.005 0.128 0.029" rgba="0.62 0.42 0.24 1" type="box" condim="4" friction="1 0.005 0.0001" density="500"/>
           <geom group="0" name="top_handle" pos="0.1 0 0.0" size="0.008 0.04 0.006" rgba="0.75 0.75 0.78 1" type="box" condim="4" friction="1 0.005 0.0001" density="500"/>
           <site name="top_region" pos="0.02 0 -0.032" size="0.05 0.11 0.001" type="box" rgba="0 0 0 0"/>
           <site name="top_handle" pos="0.1 0 0.0" size="0.005" rgba="0 0 0 0"/>
@@ -30,7 +30,7 @@
           <geom group="0" name="mid_wall_l" pos="0 0.122 -0.012" size="0.08 0.003 0.022" type="box" rgba="0.55 0.36 0.2 1" condim="4" friction="1 0.005 0.0001" density="500"/>
           <geom group="0" name="mid_wall_r" pos="0 -0.122 -0.012" size="0.08 0.003 0.022" type="box" rgba="0.55 0.36 0.2 1" condim="4" friction="1 0.005 0.0001" density="500"/>
           <geom group="0" name="mid_wall_b" pos="-0.077 0 -0.012" size="0.003 0.125 0.022" type="box" rgba="0.55 0.36 0.2 1" condim="4" friction="1 0.005 0.0001" density="500"/>
-          <geom group="0" name="mid_front" pos="0.085 0 -0.009" size="0.005 0.132 0.029" rgba="0.62 0.42 0.24 1" type="box" condim="4" friction="1 0.005 0.0001" density="500"/>
+          <geom group="0" name="mid_front" pos="0.085 0 -0.009" size="0.005 0.128 0.029" rgba="0.62 0.42 0.24 1" type="box" condim="4" friction="1 0.005 0.0001" density="500"/>
           <geom group="0" name="mid_handle" pos="0.1 0 0.0" size="0.008 0.04 0.006" rgba="0.75 0.75 0.78 1" type="box" condim="4" friction="1 0.005 0.0001" density="500"/>
           <site name="middle_region" pos="0.02 0 -0.032" size="0.05 0.11 0.001" type="box" rgba="0 0 0 0"/>
           <site name="middle_handle" pos="0.1 0 0.0" size="0.005" rgba="0 0 0 0"/>
@@ -41,7 +41,7 @@
           <geom group="0" name="bot_wall_l" pos="0 0.122 -0.012" size="0.08 0.003 0.022" type="box" rgba="0.55 0.36 0.2 1" condim="4" friction="1 0.005 0.0001" density="500"/>
           <geom group="0" name="bot_wall_r" pos="0 -0.122 -0.012" size="0.08 0.003 0.022" type="box" rgba="0.55 0.36 0.2 1" condim="4" friction="1 0.005 0.0001" density="500"/>
           <geom group="0" name="bot_wall_b" pos="-0.077 0 -0.012" size="0.003 0.125 0.022" type="box" rgba="0.55 0.36 0.2 1" condim="4" friction="1 0.005 0.0001" density="500"/>
-          <geom group="0" name="bot_front" pos="0.085 0 -0.009" size="0.005 0.132 0.029" rgba="0.62 0.42 0.24 1" type="box" condim="4" friction="1 0.005 0.0001" density="500"/>
+          <geom group="0" name="bot_front" pos="0.085 0 -0.009" size="0.005 0.128 0.029" rgba="0.62 0.42 0.24 1" type="box" condim="4" friction="1 0.005 0.0001" density="500"/>
           <geom group="0" name="bot_handle" pos="0.1 0 0.0" size="0.008 0.04 0.006" rgba="0.75 0.75 0.78 1" type="box" condim="4" friction="1 0.005 0.0001" density="500"/>
           <site name="bottom_region" pos="0.02 0 -0.032" size="0.05 0.11 0.001" type="box" rgba="0 0 0 0"/>
           <site name="bottom_handle" pos="0.1 0 0.0" size="0.005" rgba="0 0 0 0"/>
