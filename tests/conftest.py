@@ -11,10 +11,14 @@ def spatial():
 
 
 @pytest.fixture(scope="session")
-def drawer_scene(spatial):
-    """The Spatial task whose bowl starts in the open top drawer (has every fixture)."""
-    index = spatial.task_names.index(
+def drawer_index(spatial):
+    """The Spatial task whose bowl starts in the open top drawer (it has every fixture)."""
+    return spatial.task_names.index(
         "pick_up_the_black_bowl_in_top_drawer_and_place_it_on_the_plate")
-    scene = BDDLScene(load_bddl(spatial.task_files[index]))
+
+
+@pytest.fixture(scope="session")
+def drawer_scene(spatial, drawer_index):
+    scene = BDDLScene(load_bddl(spatial.task_files[drawer_index]))
     yield scene
     scene.close()

@@ -1,5 +1,8 @@
 """The Gymnasium API: registration, spaces, determinism, bad input, instability."""
 
+import subprocess
+import sys
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -100,7 +103,7 @@ def test_out_of_range_action_is_clipped(env):
 
 
 def test_unknown_task_lists_valid_ones(env):
-    with pytest.raises(ValueError, match="valid tasks:.*between_plate_ramekin"):
+    with pytest.raises(ValueError, match="(?s)valid tasks:.*between_plate_ramekin"):
         env.reset(options={"task": "pick_up_the_spoon"})
     with pytest.raises(ValueError, match="out of range"):
         env.reset(options={"task": 10})
@@ -139,13 +142,23 @@ def test_render_rgb_array_and_proprio_mode():
         env.close()
 
 
+ASYNC_SCRIPT = """
+import gymnasium as gym, numpy as np
+import flowvla_bench
+envs = gym.make_vec("FlowVLA/LiberoSpatial-T02-v0", num_envs=2, vectorization_mode="async",
+                    camera_size=32)
+obs, info = envs.reset(seed=[0, 1])
+assert obs["agentview_rgb"].shape == (2, 32, 32, 3)
+obs, reward, term, trunc, info = envs.step(np.zeros((2, 7)))
+assert reward.shape == (2,)
+envs.close()
+print("ok")
+"""
+
+
 def test_async_vector_env_steps():
-    envs = gym.make_vec("FlowVLA/LiberoSpatial-T02-v0", num_envs=2,
-                        vectorization_mode="async", camera_size=32)
-    try:
-        obs, info = envs.reset(seed=[0, 1])
-        assert obs["agentview_rgb"].shape == (2, 32, 32, 3)
-        obs, reward, term, trunc, info = envs.step(np.zeros((2, 7)))
-        assert reward.shape == (2,)
-    finally:
-        envs.close()
+    """In a fresh interpreter, as a user runs it (forked workers; this test process already
+    holds GL contexts, which forked children must not inherit)."""
+    out = subprocess.run([sys.executable, "-c", ASYNC_SCRIPT], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]

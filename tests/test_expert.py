@@ -1,6 +1,11 @@
 """Expert smoke test: the scripted expert solves a few init states of every task."""
 
+import numpy as np
 import pytest
+
+from flowvla_bench.experts.scripted import ScriptedExpert
+from flowvla_bench.sim.bddl import Fact
+from flowvla_bench.sim.init_states import load_init_states
 
 from flowvla_bench.experts.evaluate import run_expert_episodes, success_table, wilson
 
@@ -27,3 +32,22 @@ def test_success_table_lists_tasks_and_total():
     table = success_table(rows)
     assert "| T00 a | 50% |" in table and "| T01 b | 100% |" in table
     assert "**66.7%**" in table
+
+
+@pytest.mark.parametrize("obj", ["cookie_box_1", "ramekin_1", "akita_black_bowl_2", "plate_1"])
+def test_every_object_is_graspable(drawer_scene, spatial, drawer_index, obj):
+    """The expert lifts each object clear of its support and sets it down at the table centre."""
+    scene = drawer_scene
+    scene.reset()
+    scene.sim.set_state_from_flattened(
+        load_init_states(spatial.init_states_file(drawer_index), scene)[0])
+    scene.sim.forward()
+    start = scene.body_pos(obj)
+    expert = ScriptedExpert(scene, goal=[Fact("On", (obj, "main_table_table_center"), 0)])
+    highest = start[2]
+    for _ in range(220):
+        scene.step(expert.act())
+        highest = max(highest, scene.body_pos(obj)[2])
+    assert highest - start[2] > 0.03, f"{obj} was never lifted"
+    centre = scene.region("main_table_table_center").pos
+    assert np.linalg.norm(scene.body_pos(obj)[:2] - centre[:2]) < 0.03

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from flowvla_bench.sim.bddl import Fact
+from flowvla_bench.sim.init_states import load_init_states
 from flowvla_bench.sim.predicates import holds
 
 
@@ -23,9 +24,12 @@ def _put(scene, name, xyz, settle=30):
 
 
 @pytest.fixture
-def scene(drawer_scene):
+def scene(drawer_scene, spatial, drawer_index):
+    """The drawer task at its fixed initial state 0."""
     drawer_scene.reset()
-    drawer_scene.sample_placement(np.random.default_rng(0))
+    drawer_scene.sim.set_state_from_flattened(
+        load_init_states(spatial.init_states_file(drawer_index), drawer_scene)[0])
+    drawer_scene.sim.forward()
     return drawer_scene
 
 

@@ -19,7 +19,8 @@ import mujoco  # noqa: E402  (after rendering picked the GL backend)
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 logger = logging.getLogger(__name__)
-PROPRIO_DIM = 8  # eef pos (3), eef axis-angle (3), gripper finger qpos (2)
+# eef pos (3, m, world frame), eef axis-angle (3, norm <= pi), gripper finger qpos (2, m)
+PROPRIO_LOW = np.array([-3.0] * 3 + [-3.2] * 3 + [-0.05] * 2, dtype=np.float32)
 BAD_SIM_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
                     mujoco.mjtWarning.mjWARN_BADQVEL)
 
@@ -55,7 +56,7 @@ class TaskSuiteEnv(gym.Env):
         self.camera_size, self.obs_mode, self.robot_mesh = camera_size, obs_mode, robot_mesh
         self.render_mode = render_mode
         self.action_space = spaces.Box(-1.0, 1.0, (7,), dtype=np.float32)
-        obs = {"proprio": spaces.Box(-np.inf, np.inf, (PROPRIO_DIM,), dtype=np.float32)}
+        obs = {"proprio": spaces.Box(PROPRIO_LOW, -PROPRIO_LOW, dtype=np.float32)}
         if obs_mode == "rgb":
             img = spaces.Box(0, 255, (camera_size, camera_size, 3), dtype=np.uint8)
             obs = {"agentview_rgb": img, "eye_in_hand_rgb": img, **obs}
@@ -79,10 +80,16 @@ class TaskSuiteEnv(gym.Env):
         task = load_bddl(self.suite.task_files[index])
         self.scene = BDDLScene(task)
         self.init_states = load_init_states(self.suite.init_states_file(index), self.scene)
-        if self.obs_mode == "rgb" or self.render_mode == "rgb_array":
+        self.task_index = index
+
+    def _render(self, camera: str) -> np.ndarray:
+        # The GL context is made on first use, not in __init__: a process that forks
+        # workers (gymnasium's AsyncVectorEnv builds one env to read its spaces) must not
+        # hold an EGL context, or the forked children hang.
+        if self.renderer is None:
             self.renderer = SceneRenderer(self.scene.mj_model, self.scene.mj_data,
                                           self.camera_size, self.camera_size, self.robot_mesh)
-        self.task_index = index
+        return self.renderer.render(CAMERAS[camera])
 
     # ----------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -133,7 +140,7 @@ class TaskSuiteEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        return self.renderer.render(CAMERAS["agentview"])
+        return self._render("agentview")
 
     def close(self):
         self._close_scene()
@@ -151,8 +158,8 @@ class TaskSuiteEnv(gym.Env):
     def _observation(self) -> dict[str, np.ndarray]:
         obs = {"proprio": self.proprio()}
         if self.obs_mode == "rgb":
-            obs["agentview_rgb"] = self.renderer.render(CAMERAS["agentview"])
-            obs["eye_in_hand_rgb"] = self.renderer.render(CAMERAS["eye_in_hand"])
+            obs["agentview_rgb"] = self._render("agentview")
+            obs["eye_in_hand_rgb"] = self._render("eye_in_hand")
         return obs
 
     def proprio(self) -> np.ndarray:

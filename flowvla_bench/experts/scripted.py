@@ -3,7 +3,11 @@
 A task's goal facts become a queue of skills (``PickPlace`` for ``On``/``In``). A skill is
 a list of phases; each phase moves the end effector to a waypoint under a P-controller
 that emits OSC_POSE delta actions, with the gripper held open or closed, and ends when the
-waypoint is reached (or after a step budget, so a stuck expert still terminates).
+waypoint is reached, when a move into contact stalls, or after a step budget.
+
+Grasps are planned with ray casts: a rim grasp takes the direction whose finger and palm
+footprints are free, travel heights clear every obstacle under the path, and a grasp that
+fails to lift (or drops) the object is retried from another direction.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from flowvla_bench.sim.bddl import Fact
 from flowvla_bench.sim.scene import BDDLScene
 
 OPEN, CLOSE = -1.0, 1.0
@@ -110,8 +115,11 @@ class PickPlace:
     def _plan_grasp(self, centre: np.ndarray) -> tuple[float, np.ndarray]:
         """Pick a grasp direction whose finger footprints are free, preferring grip points at
         a comfortable reach from the robot base (the Panda tracks poorly when folded)."""
-        if self.info.grasp != "rim":
-            return 0.0, centre[:2].copy()
+        if self.info.grasp == "body":  # close across the object's local x axis
+            x_axis = self.scene.body_mat(self.obj)[:, 0]
+            direction = float(np.arctan2(x_axis[1], x_axis[0]))
+            self.tried.append(direction)
+            return self._gripper_yaw(direction, centre), centre[:2].copy()
         base = self.scene.robots[0].base_pos[:2]
         r = self.info.grasp_offset
 
@@ -211,23 +219,21 @@ class PickPlace:
 class ScriptedExpert:
     """Solves a task's goal by running one skill per goal fact, in order."""
 
-    def __init__(self, scene: BDDLScene):
+    def __init__(self, scene: BDDLScene, goal: list[Fact] | None = None):
+        """``goal`` defaults to the task's goal facts."""
         self.scene = scene
+        self.goal = list(scene.task.goal if goal is None else goal)
         self.reset()
 
     def reset(self) -> None:
-        for fact in self.scene.task.goal:
+        for fact in self.goal:
             if fact.predicate not in ("On", "In"):
                 raise ValueError(
                     f"the scripted expert has no skill for {fact.predicate} yet; "
                     "supported goal predicates: On, In")
-        self._facts = list(self.scene.task.goal)
+        self._facts = list(self.goal)
         self._skill: PickPlace | None = None
         self._phase, self._steps = 0, 0
-
-    @property
-    def done(self) -> bool:
-        return self._skill is None and not self._facts
 
     def act(self) -> np.ndarray:
         if self._skill is None:

@@ -120,8 +120,9 @@ def ramekin(name: str) -> MujocoObject:
 
 
 def cookie_box(name: str) -> MujocoObject:
-    """A flat red cookie box lying down, with a yellow label band on top."""
-    half = (0.06, 0.09, 0.025)
+    """A flat red cookie box lying down, with a yellow label band on top; 7 cm across its
+    short side (local x), so the gripper can close across it."""
+    half = (0.035, 0.08, 0.025)
     geoms = [
         dict(type="box", size=half, pos=(0, 0, 0), rgba=(0.75, 0.12, 0.1, 1), name="body"),
         dict(type="box", size=(half[0] + 0.001, 0.03, 0.0015), pos=(0, 0.02, half[2]),

@@ -157,9 +157,6 @@ class BDDLScene(ManipulationEnv):
             body = int(m.body_parentid[body])
         return False
 
-    def _reset_internal(self):
-        super()._reset_internal()  # robot to its initial joint positions; objects stay put
-
     def reward(self, action=None) -> float:
         return float(self._check_success())
 
