@@ -70,7 +70,7 @@ def test_same_seed_same_actions_bit_identical(env):
         return out
 
     first, second = rollout(), rollout()
-    for a, b in zip(first, second):
+    for a, b in zip(first, second, strict=True):
         for key in a:
             assert np.array_equal(a[key], b[key]), f"{key} differs between identical rollouts"
 

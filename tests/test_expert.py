@@ -3,11 +3,10 @@
 import numpy as np
 import pytest
 
+from flowvla_bench.experts.evaluate import run_expert_episodes, success_table, wilson
 from flowvla_bench.experts.scripted import ScriptedExpert
 from flowvla_bench.sim.bddl import Fact
 from flowvla_bench.sim.init_states import load_init_states
-
-from flowvla_bench.experts.evaluate import run_expert_episodes, success_table, wilson
 
 
 @pytest.mark.parametrize("index", range(10))

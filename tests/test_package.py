@@ -35,10 +35,10 @@ def test_installed_copy_finds_tasks_from_another_directory(wheel, tmp_path):
     code = ("import flowvla_bench, gymnasium as gym\n"
             "from flowvla_bench.envs.suites import get_suite\n"
             "s = get_suite('libero_spatial')\n"
-            "assert str(s.task_files[0]).startswith(%r), s.task_files[0]\n"
+            f"assert str(s.task_files[0]).startswith({str(target)!r}), s.task_files[0]\n"
             "assert s.init_states_file(0).exists()\n"
             "assert 'FlowVLA/LiberoSpatial-v0' in gym.registry\n"
-            "print(flowvla_bench.__file__)\n") % str(target)
+            "print(flowvla_bench.__file__)\n")
     env = {**os.environ, "PYTHONPATH": str(target)}
     out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env,
                          capture_output=True, text=True)

@@ -36,7 +36,8 @@ class Suite:
         n = len(self.task_files)
         if isinstance(task, (int,)) and not isinstance(task, bool):
             if not 0 <= task < n:
-                raise ValueError(f"task index {task} out of range for {self.name}: valid 0..{n - 1}")
+                raise ValueError(
+                    f"task index {task} out of range for {self.name}: valid 0..{n - 1}")
             return task
         if isinstance(task, str) and task in self.task_names:
             return self.task_names.index(task)

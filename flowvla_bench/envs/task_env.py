@@ -6,17 +6,16 @@ import logging
 from typing import Any
 
 import gymnasium as gym
+import mujoco  # noqa: E402  (after rendering picked the GL backend)
 import numpy as np
 from gymnasium import spaces
+from scipy.spatial.transform import Rotation  # noqa: E402
 
 from flowvla_bench.envs.suites import INIT_STATES_PER_TASK, Suite, get_suite
 from flowvla_bench.sim.bddl import load_bddl
 from flowvla_bench.sim.init_states import load_init_states
 from flowvla_bench.sim.rendering import SceneRenderer
 from flowvla_bench.sim.scene import CAMERAS, BDDLScene
-
-import mujoco  # noqa: E402  (after rendering picked the GL backend)
-from scipy.spatial.transform import Rotation  # noqa: E402
 
 logger = logging.getLogger(__name__)
 # eef pos (3, m, world frame), eef axis-angle (3, norm <= pi), gripper finger qpos (2, m)
@@ -182,7 +181,7 @@ class TaskSuiteEnv(gym.Env):
         if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
             return "NaN or inf in qpos/qvel"
         counts = self._warning_counts()
-        for w, before, now in zip(BAD_SIM_WARNINGS, self._warnings, counts):
+        for w, before, now in zip(BAD_SIM_WARNINGS, self._warnings, counts, strict=True):
             if now > before:
                 return f"MuJoCo warning {w.name}"
         return None

@@ -56,7 +56,7 @@ def evaluate_experts(suite: str, tasks: list[int], trials: int, workers: int) ->
     results: list[dict] = []
     bar = tqdm(total=len(tasks) * trials, desc=f"expert {suite}", unit="ep")
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        for batch in pool.map(run_expert_episodes, *zip(*jobs)):
+        for batch in pool.map(run_expert_episodes, *zip(*jobs, strict=True)):
             results.extend(batch)
             bar.update(len(batch))
             bar.set_postfix(success=f"{np.mean([r['success'] for r in results]):.1%}")

@@ -13,8 +13,8 @@ fails to lift (or drops) the object is retried from another direction.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import mujoco
 import numpy as np
@@ -27,6 +27,7 @@ OPEN, CLOSE = -1.0, 1.0
 # Gripper pointing down, fingers closing along world y (the eef's x axis) at yaw 0.
 R_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 FINGER_HALF_OPEN = 0.04  # m, pad centre to gripper centre when open
+FINGER_HALF_WIDTH = 0.014  # m, across the finger
 FINGERTIP_BELOW_SITE = 0.012  # m, fingertip bottom below the grip site
 # The hand (palm) footprint: long along the finger axis, its bottom above the grip site.
 HAND_HALF_LENGTH, HAND_HALF_WIDTH, HAND_ABOVE_SITE = 0.10, 0.03, 0.03
@@ -35,6 +36,8 @@ OSC_ROT_MAX = 0.5  # rad per unit action (robosuite's OSC_POSE default)
 # A phase whose error has not shrunk by STALL_PROGRESS in STALL_STEPS steps is blocked
 # (e.g. the held object already rests on its support): move on.
 STALL_PROGRESS, STALL_STEPS = 0.001, 10
+ROT_TOL = 0.06  # rad; a waypoint is reached only with the gripper yaw aligned
+CONTACT_ZONE, CONTACT_SPEED = 0.04, 0.4
 RAY_TOP = 2.0  # m, rays for obstacle heights start here
 PLACE_CLEARANCE = 0.004  # m between the held object's bottom and its support at release
 MAX_GRASPS = 4  # grasp attempts per object
@@ -50,7 +53,9 @@ class Phase:
     gripper: float
     tol: float = 0.006
     speed: float = 1.0  # largest position action norm
-    ends_on_stall: bool = False  # for moves into contact: blocked means done
+    ends_on_stall: bool = False  # for moves into contact: blocked means done; these also
+    # slow to CONTACT_SPEED for their last CONTACT_ZONE metres
+    align: bool = True  # also wait for the gripper yaw to be within ROT_TOL
     min_steps: int = 0
     max_steps: int = 80
 
@@ -65,16 +70,17 @@ class PickPlace:
         self.tried: list[float] = []  # grasp directions already tried
         self._plan()
         self.phases = [
-            Phase("rise", lambda: np.array([*self.rise_xy, self.approach_z]), OPEN, tol=0.02),
+            Phase("rise", lambda: np.array([*self.rise_xy, self.approach_z]), OPEN, tol=0.02,
+                  align=False),
             Phase("approach", lambda: np.array([*self.grip[:2], self.approach_z]), OPEN,
                   tol=0.01),
-            Phase("descend", lambda: self.grip, OPEN, tol=0.004, speed=0.5,
-                  ends_on_stall=True),
+            Phase("descend", lambda: self.grip, OPEN, tol=0.004, ends_on_stall=True),
             Phase("close", lambda: self.grip, CLOSE, tol=1.0, min_steps=10, max_steps=10),
             Phase("lift", lambda: np.array([*self.grip[:2], self.travel_z]), CLOSE, tol=0.008),
-            Phase("carry", lambda: self._place_target(above=True), CLOSE, tol=0.012),
+            # lowering also corrects xy, so carrying may end a few cm short
+            Phase("carry", lambda: self._place_target(above=True), CLOSE, tol=0.03),
             Phase("lower", lambda: self._place_target(above=False), CLOSE, tol=0.005,
-                  speed=0.5, ends_on_stall=True),
+                  ends_on_stall=True),
             Phase("release", lambda: self.hold, OPEN, tol=1.0, min_steps=8, max_steps=8),
             Phase("retreat", lambda: self.hold + [0, 0, 0.10], OPEN, tol=0.02, max_steps=30),
         ]
@@ -135,7 +141,8 @@ class PickPlace:
             u = np.array([np.cos(a), np.sin(a)])
             t = np.array([-u[1], u[0]])
             grip = centre[:2] + r * u
-            fingers = [grip + (FINGER_HALF_OPEN + 0.008) * u + s * 0.014 * t for s in (-1, 0, 1)]
+            fingers = [grip + (FINGER_HALF_OPEN + d) * u + w * FINGER_HALF_WIDTH * t
+                       for d in (-0.005, 0.008, 0.02) for w in (-1, 0, 1)]
             hand = [grip + s * HAND_HALF_LENGTH * u + w * HAND_HALF_WIDTH * t
                     for s in (-1, -0.5, 0.5, 1) for w in (-1, 1)]
             if all(self._free_above(p, tip_z) for p in fingers) and all(
@@ -248,15 +255,20 @@ class ScriptedExpert:
         target = phase.target()
         action = np.zeros(7)
         move = KP_POS * (target - eef)
-        action[:3] = move * min(1.0, phase.speed / max(np.linalg.norm(move), 1e-9))
-        action[3:6] = np.clip(KP_ROT * self._rot_error(skill.yaw) / OSC_ROT_MAX, -1, 1)
+        speed = phase.speed
+        if phase.ends_on_stall and np.linalg.norm(target - eef) < CONTACT_ZONE:
+            speed = min(speed, CONTACT_SPEED)
+        action[:3] = move * min(1.0, speed / max(np.linalg.norm(move), 1e-9))
+        rot_error = self._rot_error(skill.yaw)
+        action[3:6] = np.clip(KP_ROT * rot_error / OSC_ROT_MAX, -1, 1)
         action[6] = phase.gripper
         self._steps += 1
         error = float(np.linalg.norm(target - eef))
         if error < self._best - STALL_PROGRESS:
             self._best, self._best_step = error, self._steps
         stalled = phase.ends_on_stall and self._steps - self._best_step >= STALL_STEPS
-        reached = error < phase.tol and self._steps >= phase.min_steps
+        aligned = not phase.align or np.linalg.norm(rot_error) < ROT_TOL
+        reached = error < phase.tol and aligned and self._steps >= phase.min_steps
         dropped = phase.name in ("carry", "lower") and not self.scene.is_grasped(skill.obj)
         if reached or stalled or dropped or self._steps >= phase.max_steps:
             logger.debug("%s: %s ended after %d steps (error %.4f, stalled %s)",

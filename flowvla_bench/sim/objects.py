@@ -8,9 +8,9 @@ offers to BDDL (``regions``: site names inside the object, e.g. ``top_side``).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import resources
-from typing import Callable
 
 import numpy as np
 from robosuite.models.objects import CompositeObject, MujocoObject, MujocoXMLObject
@@ -36,7 +36,8 @@ class ObjectInfo:
     joints: dict[str, str] = field(default_factory=dict)  # region -> joint that opens it
 
 
-def _ring(n: int, r_in: float, r_out: float, half_h: float, z: float, rgba, name: str) -> list[dict]:
+def _ring(n: int, r_in: float, r_out: float, half_h: float, z: float, rgba,
+          name: str) -> list[dict]:
     """Box geoms approximating a cylindrical wall, as in robosuite's HollowCylinderObject."""
     half_w = r_out * np.sin(np.pi / n) * 1.05  # slight overlap, no gaps between segments
     half_t = (r_out - r_in) / 2

@@ -9,19 +9,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
-from flowvla_bench.sim import rendering  # noqa: F401  (selects the GL backend first)
-from flowvla_bench.sim.bddl import TaskSpec
-from flowvla_bench.sim.objects import ObjectInfo, object_info
-
 import mujoco  # noqa: E402
+import numpy as np
 from robosuite.controllers import load_composite_controller_config  # noqa: E402
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv  # noqa: E402
 from robosuite.models.arenas import TableArena  # noqa: E402
 from robosuite.models.tasks import ManipulationTask  # noqa: E402
 from robosuite.utils.mjcf_utils import array_to_string  # noqa: E402
 from robosuite.utils.placement_samplers import UniformRandomSampler  # noqa: E402
+
+from flowvla_bench.sim import rendering  # noqa: F401  (selects the GL backend first)
+from flowvla_bench.sim.bddl import TaskSpec
+from flowvla_bench.sim.objects import ObjectInfo, object_info
 
 TABLE = "main_table"
 TABLE_SIZE = (1.0, 1.2, 0.05)
@@ -134,28 +133,21 @@ class BDDLScene(ManipulationEnv):
         m = self.sim.model._model
         self.mj_model, self.mj_data = m, self.sim.data._data
         self.names = list(self.entities)
-        # geom -> entity index (-1: table, -2: robot or anything else)
-        self.geom_owner = np.full(m.ngeom, -2, dtype=np.int64)
+        # body -> owning entity index (-1: table, -2: robot, arena, anything else)
+        body_owner = np.full(m.nbody, -2, dtype=np.int64)
         for i, ent in enumerate(self.entities.values()):
             ent.body_id = m.body(ent.model.root_body).id
-            for g in range(m.ngeom):
-                if self._is_descendant(int(m.geom_bodyid[g]), ent.body_id):
-                    self.geom_owner[g] = i
-        table_body = m.body("table").id
-        self.geom_owner[m.geom_bodyid == table_body] = -1
+            body_owner[ent.body_id] = i
+        body_owner[m.body("table").id] = -1
+        for b in range(1, m.nbody):  # parents precede children in MuJoCo's body order
+            if body_owner[b] == -2:
+                body_owner[b] = body_owner[m.body_parentid[b]]
+        self.geom_owner = body_owner[m.geom_bodyid]
         gripper = self.robots[0].gripper["right"]
         self.finger_geoms = {
             side: {m.geom(n).id for n in gripper.important_geoms[side]}
             for side in ("left_finger", "right_finger")
         }
-
-    def _is_descendant(self, body: int, root: int) -> bool:
-        m = self.sim.model._model
-        while body > 0:
-            if body == root:
-                return True
-            body = int(m.body_parentid[body])
-        return False
 
     def reward(self, action=None) -> float:
         return float(self._check_success())
@@ -212,7 +204,8 @@ class BDDLScene(ManipulationEnv):
             return set()
         g1 = self.geom_owner[self.mj_data.contact.geom1[:n]]
         g2 = self.geom_owner[self.mj_data.contact.geom2[:n]]
-        return {(min(a, b), max(a, b)) for a, b in zip(g1.tolist(), g2.tolist()) if a != b}
+        pairs = zip(g1.tolist(), g2.tolist(), strict=True)
+        return {(min(a, b), max(a, b)) for a, b in pairs if a != b}
 
     def owner_index(self, name: str) -> int:
         return -1 if name == TABLE else self.names.index(name)
@@ -229,7 +222,8 @@ class BDDLScene(ManipulationEnv):
         for k in range(self.mj_data.ncon):
             a, b = int(c.geom1[k]), int(c.geom2[k])
             for side, geoms in self.finger_geoms.items():
-                if (a in geoms and self.geom_owner[b] == idx) or (b in geoms and self.geom_owner[a] == idx):
+                if (a in geoms and self.geom_owner[b] == idx) or (
+                        b in geoms and self.geom_owner[a] == idx):
                     touched[side] = True
         return all(touched.values())
 
@@ -262,7 +256,7 @@ class BDDLScene(ManipulationEnv):
                 pending.remove(fact)
         if pending:
             raise ValueError(f"{self.task.path}: cannot resolve placement of {pending}")
-        for name, (pos, quat, model) in placed.items():
+        for pos, quat, model in placed.values():
             self.sim.data.set_joint_qpos(model.joints[0], np.concatenate([pos, quat]))
         mujoco.mj_forward(self.mj_model, self.mj_data)
 
@@ -276,7 +270,8 @@ class BDDLScene(ManipulationEnv):
         )
 
     def _apply_joint_fact(self, predicate: str, region_or_obj: str, rng: np.random.Generator):
-        owner = self._owner_of(region_or_obj) if region_or_obj not in self.entities else region_or_obj
+        owner = (region_or_obj if region_or_obj in self.entities
+                 else self._owner_of(region_or_obj))
         info = self.entities[owner].info
         region = region_or_obj[len(owner) + 1:]
         joint = info.joints.get(region) or next(iter(info.joints.values()))
