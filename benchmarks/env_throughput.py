@@ -11,11 +11,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import platform
-import subprocess
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
+
+from flowvla_bench.provenance import git_sha
 
 
 def stock_lift(size: int):
@@ -38,8 +41,16 @@ def ours(size: int, obs_mode: str, robot_mesh: str = "lowpoly"):
     return env, lambda a: env.step(a), env.close
 
 
-def measure(make, steps: int) -> float:
-    env, step, close = make()
+CASES = {
+    "stock robosuite Lift, 2 cameras": lambda size: stock_lift(size),
+    "ours, 2 cameras (low-poly robot)": lambda size: ours(size, "rgb"),
+    "ours, 2 cameras (full robot meshes)": lambda size: ours(size, "rgb", "full"),
+    "ours, no cameras": lambda size: ours(size, "proprio"),
+}
+
+
+def measure(case: str, size: int, steps: int) -> float:
+    env, step, close = CASES[case](size)
     rng = np.random.default_rng(0)
     actions = rng.uniform(-0.3, 0.3, (steps, 7))
     for a in actions[:10]:  # warm up
@@ -58,16 +69,14 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=128)
     parser.add_argument("--json", help="also write the figures here")
     args = parser.parse_args()
-    cases = {
-        "stock robosuite Lift, 2 cameras": lambda: stock_lift(args.size),
-        "ours, 2 cameras (low-poly robot)": lambda: ours(args.size, "rgb"),
-        "ours, 2 cameras (full robot meshes)": lambda: ours(args.size, "rgb", "full"),
-        "ours, no cameras": lambda: ours(args.size, "proprio"),
-    }
-    rates = {name: measure(make, args.steps) for name, make in cases.items()}
+    # Each case in a fresh process, one after another: robosuite's own EGL context and
+    # mujoco.Renderer's do not mix in one process, and no case inherits another's state.
+    rates = {}
+    for case in CASES:
+        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+            rates[case] = pool.submit(measure, case, args.size, args.steps).result()
     stock = rates["stock robosuite Lift, 2 cameras"]
-    sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                         text=True).stdout.strip()
+    sha = git_sha()
     print(f"\nenv throughput, {args.size}x{args.size} cameras, {args.steps} steps, "
           f"git {sha}, {platform.processor() or platform.machine()}\n")
     print("| env | steps/s | vs stock |\n|---|---|---|")

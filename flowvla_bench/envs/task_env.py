@@ -6,10 +6,10 @@ import logging
 from typing import Any
 
 import gymnasium as gym
-import mujoco  # noqa: E402  (after rendering picked the GL backend)
+import mujoco
 import numpy as np
 from gymnasium import spaces
-from scipy.spatial.transform import Rotation  # noqa: E402
+from scipy.spatial.transform import Rotation
 
 from flowvla_bench.envs.suites import INIT_STATES_PER_TASK, Suite, get_suite
 from flowvla_bench.sim.bddl import load_bddl

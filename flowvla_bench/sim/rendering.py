@@ -8,32 +8,13 @@ visual meshes (``robot_mesh="full"``). Neither choice touches physics.
 
 from __future__ import annotations
 
-import ctypes.util
 import os
 import weakref
 
-GL_PACKAGES = {"egl": "libegl1 libegl-mesa0", "osmesa": "libosmesa6"}
+import mujoco
+import numpy as np
 
-
-def select_gl_backend() -> str:
-    """Pick MUJOCO_GL before mujoco is imported: EGL, else OSMesa, else a clear error."""
-    if os.environ.get("MUJOCO_GL"):
-        return os.environ["MUJOCO_GL"]
-    for backend, lib in (("egl", "EGL"), ("osmesa", "OSMesa")):
-        if ctypes.util.find_library(lib):
-            os.environ["MUJOCO_GL"] = backend
-            os.environ.setdefault("PYOPENGL_PLATFORM", backend)
-            return backend
-    raise RuntimeError(
-        "no headless OpenGL found: install EGL (apt-get install "
-        f"{GL_PACKAGES['egl']}) or OSMesa (apt-get install {GL_PACKAGES['osmesa']})"
-    )
-
-
-select_gl_backend()
-
-import mujoco  # noqa: E402  (MUJOCO_GL must be set first)
-import numpy as np  # noqa: E402
+from flowvla_bench.sim.gl_backend import GL_PACKAGES
 
 ROBOT_PREFIXES = ("robot0_", "gripper0_", "mount0_")
 VISUAL_GROUP, COLLISION_GROUP, HIDDEN_GROUP = 1, 0, 5

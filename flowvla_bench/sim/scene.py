@@ -9,16 +9,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import mujoco  # noqa: E402
+import mujoco
 import numpy as np
-from robosuite.controllers import load_composite_controller_config  # noqa: E402
-from robosuite.environments.manipulation.manipulation_env import ManipulationEnv  # noqa: E402
-from robosuite.models.arenas import TableArena  # noqa: E402
-from robosuite.models.tasks import ManipulationTask  # noqa: E402
-from robosuite.utils.mjcf_utils import array_to_string  # noqa: E402
-from robosuite.utils.placement_samplers import UniformRandomSampler  # noqa: E402
+from robosuite.controllers import load_composite_controller_config
+from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
+from robosuite.models.arenas import TableArena
+from robosuite.models.tasks import ManipulationTask
+from robosuite.utils.mjcf_utils import array_to_string
+from robosuite.utils.placement_samplers import UniformRandomSampler
 
-from flowvla_bench.sim import rendering  # noqa: F401  (selects the GL backend first)
 from flowvla_bench.sim.bddl import TaskSpec
 from flowvla_bench.sim.objects import ObjectInfo, object_info
 
