@@ -162,3 +162,18 @@ def test_async_vector_env_steps():
     out = subprocess.run([sys.executable, "-c", ASYNC_SCRIPT], capture_output=True, text=True,
                          timeout=300)
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]
+
+
+def test_malformed_or_unplaceable_task_files_raise_clear_errors(spatial, tmp_path):
+    from flowvla_bench.sim.bddl import BDDLError, load_bddl
+    from flowvla_bench.sim.scene import BDDLScene
+
+    text = spatial.task_files[0].read_text()
+    broken = tmp_path / "broken.bddl"
+    broken.write_text(text.replace("(:goal", "(:goal (", 1))
+    with pytest.raises(BDDLError, match="broken.bddl:"):
+        load_bddl(broken)
+    unknown = tmp_path / "unknown.bddl"
+    unknown.write_text(text.replace("ramekin_1 - ramekin", "ramekin_1 - spaceship"))
+    with pytest.raises(ValueError, match="unknown object category 'spaceship'.*known"):
+        BDDLScene(load_bddl(unknown))

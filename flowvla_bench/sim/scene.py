@@ -105,15 +105,19 @@ class BDDLScene(ManipulationEnv):
         for fact in self.task.init:
             ent = self.entities.get(fact.args[0])
             if fact.predicate == "On" and ent is not None and ent.info.fixture:
-                self._place_fixture(ent, self.task.regions[fact.args[1]])
+                self._place_fixture(ent, fact.args[1])
         self.model = ManipulationTask(
             mujoco_arena=arena,
             mujoco_robots=[robot],
             mujoco_objects=[e.model for e in self.entities.values()],
         )
 
-    def _place_fixture(self, ent: Entity, region) -> None:
+    def _place_fixture(self, ent: Entity, region_name: str) -> None:
         """Fixtures are part of the model: placed once at their region's centre and mean yaw."""
+        region = self.task.regions.get(region_name)
+        if region is None or region.target != TABLE or not region.ranges:
+            raise ValueError(f"{self.task.path}: fixture {ent.name} must be placed On a table "
+                             f"region with :ranges, got {region_name!r}")
         x0, y0, x1, y1 = region.ranges[0]
         yaw = float(np.mean(region.yaw_rotation[0])) if region.yaw_rotation else 0.0
         pos = TABLE_TOP + np.array([(x0 + x1) / 2, (y0 + y1) / 2, -ent.model.bottom_offset[2]])
@@ -178,6 +182,8 @@ class BDDLScene(ManipulationEnv):
         """Resolve a region: table regions from their ranges, others from the owner's site."""
         spec = self.task.regions.get(full_name)
         if spec is not None and spec.target == TABLE:
+            if not spec.ranges:
+                raise ValueError(f"{self.task.path}: table region {full_name!r} needs :ranges")
             x0, y0, x1, y1 = spec.ranges[0]
             centre = TABLE_TOP + np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
             return RegionFrame(TABLE, centre, np.eye(3), np.array([(x1 - x0) / 2, (y1 - y0) / 2]))
