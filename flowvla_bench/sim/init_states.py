@@ -22,6 +22,7 @@ SETTLE_STEPS, CHECK_STEPS = 20, 10
 MAX_DRIFT = 1e-3  # m an object may move during the check steps
 MAX_PENETRATION = 3e-3  # m
 MAX_TRIES = 20  # candidates per state before giving up
+HOLD = np.array([0, 0, 0, 0, 0, 0, -1.0])  # keep the arm still, gripper open
 
 
 def task_digest(scene: BDDLScene) -> str:
@@ -39,10 +40,8 @@ def _stable(scene: BDDLScene) -> str | None:
     """None if the settled scene is a valid start; else why not."""
     movable = [n for n, e in scene.entities.items() if not e.info.fixture]
     before = {n: scene.body_pos(n) for n in movable}
-    zero = np.zeros(7)
-    zero[6] = -1.0
     for _ in range(CHECK_STEPS):
-        scene.step(zero)
+        scene.step(HOLD)
     drift = max(np.linalg.norm(scene.body_pos(n) - before[n]) for n in movable)
     if drift > MAX_DRIFT:
         return f"objects still moving ({drift * 1000:.1f} mm)"
@@ -60,14 +59,12 @@ def _stable(scene: BDDLScene) -> str | None:
 def generate_init_states(scene: BDDLScene, n: int, seed: int) -> tuple[np.ndarray, int]:
     """Sample ``n`` valid states deterministically from ``seed``; returns (states, rejected)."""
     states, rejected = [], 0
-    zero = np.zeros(7)
-    zero[6] = -1.0
     for i in range(n):
         for attempt in range(MAX_TRIES):
             scene.reset()
             scene.sample_placement(np.random.default_rng([seed, i, attempt]))
             for _ in range(SETTLE_STEPS):
-                scene.step(zero)
+                scene.step(HOLD)
             state = scene.sim.get_state().flatten()
             why = _stable(scene)
             if why is None:

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from flowvla_bench.sim.bddl import Fact
+from flowvla_bench.sim.scene import TABLE
 
 if TYPE_CHECKING:
     from flowvla_bench.sim.scene import BDDLScene
@@ -35,7 +36,7 @@ def _in_box(scene: BDDLScene, obj: str, region: str, height: float) -> bool:
 
 
 def _is_region(scene: BDDLScene, name: str) -> bool:
-    return name not in scene.entities and name != "main_table"
+    return name not in scene.entities and name != TABLE
 
 
 def on(scene: BDDLScene, a: str, b: str) -> bool:
@@ -51,10 +52,7 @@ def inside(scene: BDDLScene, a: str, region: str) -> bool:
 
 
 def _region_joint(scene: BDDLScene, region: str) -> float:
-    owner = region if region in scene.entities else scene._owner_of(region)
-    joints = scene.entity(owner).info.joints
-    joint = joints.get(region[len(owner) + 1:]) or next(iter(joints.values()))
-    return scene.joint_qpos(owner, joint)
+    return scene.joint_qpos(*scene.articulation(region))
 
 
 def up(scene: BDDLScene, a: str) -> bool:

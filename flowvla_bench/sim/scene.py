@@ -271,15 +271,19 @@ class BDDLScene(ManipulationEnv):
             x_range=x_range, y_range=y_range, rotation=None,
             ensure_object_boundary_in_range=False, ensure_valid_placement=True,
             z_offset=0.002, rng=rng,  # drop from 2 mm, and clears the stacking check
-
         )
 
-    def _apply_joint_fact(self, predicate: str, region_or_obj: str, rng: np.random.Generator):
+    def articulation(self, region_or_obj: str) -> tuple[str, str]:
+        """(owner, joint) behind a region (a drawer) or an object (a stove's knob)."""
         owner = (region_or_obj if region_or_obj in self.entities
                  else self._owner_of(region_or_obj))
-        info = self.entities[owner].info
-        region = region_or_obj[len(owner) + 1:]
-        joint = info.joints.get(region) or next(iter(info.joints.values()))
+        joints = self.entities[owner].info.joints
+        if not joints:
+            raise ValueError(f"{region_or_obj!r} has no joint to open, close or switch")
+        return owner, joints.get(region_or_obj[len(owner) + 1:]) or next(iter(joints.values()))
+
+    def _apply_joint_fact(self, predicate: str, region_or_obj: str, rng: np.random.Generator):
+        owner, joint = self.articulation(region_or_obj)
         lo, hi = {"Open": (0.15, 0.155), "Close": (0.0, 0.0),
                   "TurnOn": (1.0, 1.2), "TurnOff": (0.0, 0.0)}[predicate]
         self.set_joint_qpos(owner, joint, float(rng.uniform(lo, hi)))
