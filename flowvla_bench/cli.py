@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import logging
 import os
 import sys
 from pathlib import Path
+
+# Each layer adds its subcommands with ``add_commands(subparsers)``.
+COMMAND_MODULES: tuple[str, ...] = ()
 
 
 def _tasks(arg: str | None, n: int) -> list[int]:
@@ -79,6 +83,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     p.add_argument("--out", help="write one JSON record per episode here")
     p.set_defaults(func=cmd_expert)
+
+    for module in COMMAND_MODULES:
+        importlib.import_module(module).add_commands(sub)
 
     args = parser.parse_args(argv)
     if getattr(args, "trials", 1) not in range(1, 51):

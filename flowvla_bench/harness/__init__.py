@@ -1,0 +1,1 @@
+"""Evaluation harness: agent interface, runner, result records, tables and leaderboards."""

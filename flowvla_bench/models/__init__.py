@@ -1,0 +1,1 @@
+"""Models: tokenizers (VQ, FAST), FlowVLA and baselines, and their training."""

@@ -1,0 +1,17 @@
+"""Articulated fixtures: MJCF files in ``sim/assets`` with slide and hinge joints."""
+
+from __future__ import annotations
+
+from flowvla_bench.sim.objects.primitives import ObjectInfo, xml_fixture
+
+CATEGORIES = {
+    "wooden_cabinet": ObjectInfo(
+        xml_fixture("wooden_cabinet"), fixture=True,
+        regions=("top_side", "top_region", "middle_region", "bottom_region"),
+        joints={"top_region": "top_drawer", "middle_region": "middle_drawer",
+                "bottom_region": "bottom_drawer"},
+    ),
+    "flat_stove": ObjectInfo(xml_fixture("flat_stove"), fixture=True, regions=("cook_region",),
+                             joints={"cook_region": "knob"}),
+}
+ALIASES: dict[str, str] = {}

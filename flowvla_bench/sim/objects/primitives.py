@@ -1,0 +1,93 @@
+"""Building blocks shared by the object families: ``ObjectInfo``, composites, fixtures."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from importlib import resources
+
+import numpy as np
+from robosuite.models.objects import CompositeObject, MujocoObject, MujocoXMLObject
+
+ASSETS = resources.files("flowvla_bench.sim") / "assets"
+
+# Friction: high sliding friction and torsional friction keep grasps from slipping.
+GRIP_FRICTION = (1.5, 0.01, 0.0005)
+
+
+@dataclass(frozen=True)
+class ObjectInfo:
+    """What the rest of the engine needs to know about a category beyond its MJCF."""
+
+    build: Callable[[str], MujocoObject]
+    fixture: bool = False
+    # "rim": fingers straddle a wall at distance ``grasp_offset`` from the centre;
+    # "body": fingers close across the whole object at its centre.
+    grasp: str = "body"
+    grasp_offset: float = 0.0
+    grasp_height: float = 0.0  # above the object's bottom
+    regions: tuple[str, ...] = ()
+    joints: dict[str, str] = field(default_factory=dict)  # region -> joint that opens it
+
+
+def ring(n: int, r_in: float, r_out: float, half_h: float, z: float, rgba,
+          name: str) -> list[dict]:
+    """Box geoms approximating a cylindrical wall, as in robosuite's HollowCylinderObject."""
+    half_w = r_out * np.sin(np.pi / n) * 1.05  # slight overlap, no gaps between segments
+    half_t = (r_out - r_in) / 2
+    r_mid = (r_out + r_in) / 2
+    geoms = []
+    for i in range(n):
+        a = 2 * np.pi * i / n
+        geoms.append(
+            dict(
+                type="box",
+                size=(half_t, half_w, half_h),
+                pos=(r_mid * np.cos(a), r_mid * np.sin(a), z),
+                quat=(np.cos(a / 2), 0.0, 0.0, np.sin(a / 2)),
+                rgba=rgba,
+                name=f"{name}{i}",
+            )
+        )
+    return geoms
+
+
+class RoundCompositeObject(CompositeObject):
+    """A composite whose footprint is a disc, so placement spacing uses its true radius."""
+
+    @property
+    def horizontal_radius(self) -> float:
+        return float(self.total_size[0]) if self.round else super().horizontal_radius
+
+
+def composite(name: str, half_size, geoms: list[dict], density: float = 400.0,
+               round: bool = True) -> CompositeObject:
+    """A free-jointed rigid object from a list of geom dicts (positions relative to centre)."""
+    obj = RoundCompositeObject(
+        name=name,
+        total_size=half_size,
+        geom_types=[g["type"] for g in geoms],
+        geom_sizes=[g["size"] for g in geoms],
+        geom_locations=[g["pos"] for g in geoms],
+        geom_quats=[g.get("quat") for g in geoms],
+        geom_names=[g["name"] for g in geoms],
+        geom_rgbas=[g["rgba"] for g in geoms],
+        geom_frictions=[GRIP_FRICTION] * len(geoms),
+        geom_condims=[4] * len(geoms),
+        density=density,
+        solref=(0.01, 1.0),
+        solimp=(0.95, 0.99, 0.001),
+        locations_relative_to_center=True,
+    )
+    obj.round = round
+    return obj
+
+
+def xml_fixture(category: str) -> Callable[[str], MujocoObject]:
+    """A builder for the MJCF fixture ``assets/<category>.xml``."""
+
+    def build(name: str) -> MujocoObject:
+        fname = str(ASSETS / f"{category}.xml")
+        return MujocoXMLObject(fname, name=name, joints=None, obj_type="all",
+                               duplicate_collision_geoms=True)
+    return build
