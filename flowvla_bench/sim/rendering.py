@@ -36,7 +36,7 @@ def use_lowpoly_robot(model: mujoco.MjModel) -> None:
     """
     robot_bodies = {
         b for b in range(model.nbody)
-        if mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b).startswith(ROBOT_PREFIXES)
+        if (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) or "").startswith(ROBOT_PREFIXES)
     }
     colour: dict[int, np.ndarray] = {}
     for g in range(model.ngeom):
@@ -81,11 +81,49 @@ class SceneRenderer:
         self._option.geomgroup[2] = 1
         self._reflections = reflections
 
-    def render(self, camera: str) -> np.ndarray:
+    @property
+    def height(self) -> int:
+        return self._renderer.height
+
+    @property
+    def width(self) -> int:
+        return self._renderer.width
+
+    def _update(self, camera: str) -> None:
         self._renderer.update_scene(self.data, camera=camera, scene_option=self._option)
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = self._reflections
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
+
+    def render(self, camera: str) -> np.ndarray:
+        self._update(camera)
         return self._renderer.render().copy()
+
+    def render_depth_and_bodies(self, camera: str) -> tuple[np.ndarray, np.ndarray]:
+        """Metric depth and the body drawn at each pixel, upright like ``render``.
+
+        Depth (float32, m) is the distance along the camera's viewing axis (MuJoCo cameras
+        look down their ``-z`` axis), not along the ray. Bodies are int32 MuJoCo body ids,
+        -1 where no geometry is drawn (background). The same geom groups as ``render`` are
+        drawn, so both images show the same surfaces.
+        """
+        self._update(camera)
+        r = self._renderer
+        try:
+            r.enable_depth_rendering()
+            depth = r.render().copy()
+            r.enable_segmentation_rendering()
+            seg = r.render()
+        finally:
+            r.disable_segmentation_rendering()
+            r.disable_depth_rendering()
+        objid, objtype = seg[..., 0], seg[..., 1]
+        body = np.full(objid.shape, -1, dtype=np.int32)
+        geom = objtype == int(mujoco.mjtObj.mjOBJ_GEOM)
+        body[geom] = self.model.geom_bodyid[objid[geom]]
+        site = objtype == int(mujoco.mjtObj.mjOBJ_SITE)
+        body[site] = self.model.site_bodyid[objid[site]]
+        depth[body < 0] = np.inf  # nothing drawn: the background is infinitely far
+        return depth, body
 
     def close(self) -> None:
         self._finalizer()
