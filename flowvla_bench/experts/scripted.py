@@ -43,6 +43,13 @@ PLACE_CLEARANCE = 0.004  # m between the held object's bottom and its support at
 MAX_GRASPS = 4  # grasp attempts per object
 Q7_SAFE = 2.3  # rad; the Panda's wrist joint limit is 2.9
 COMFORT_REACH = 0.55  # m from the robot base, in the horizontal plane
+KNOB_GRIP_ABOVE = 0.025  # m, grip site above a knob's origin: fingertips just clear its base
+DRAWER_OPEN = 0.15  # m a drawer is pulled out (Open reads above 0.06)
+DRAWER_STANDOFF = 0.10  # m in front of a handle, where the gripper lines up
+KNOB_ON, KNOB_OFF = 1.1, 0.0  # rad the knob is turned to (TurnOn reads above 0.5)
+# Skills run in this order, whatever the order of the goal facts: open and switch first,
+# then place, then close (a drawer closes over what was put inside it).
+SKILL_ORDER = {"Open": 0, "TurnOn": 0, "TurnOff": 0, "On": 1, "In": 1, "Close": 2}
 logger = logging.getLogger(__name__)
 
 
@@ -55,16 +62,95 @@ class Phase:
     speed: float = 1.0  # largest position action norm
     ends_on_stall: bool = False  # for moves into contact: blocked means done; these also
     # slow to CONTACT_SPEED for their last CONTACT_ZONE metres
-    align: bool = True  # also wait for the gripper yaw to be within ROT_TOL
+    align: bool = True  # also wait for the gripper orientation to be within ROT_TOL
     min_steps: int = 0
     max_steps: int = 80
+    rot: Callable[[], np.ndarray] | None = None  # eef orientation; None: down at the skill's yaw
+    holding: bool = False  # the skill's object must stay grasped: a drop ends the phase
+    done: Callable[[], bool] | None = None  # ends the phase early (e.g. a joint reached its goal)
 
 
-class PickPlace:
+class Skill:
+    """A list of phases plus the geometry queries they share (ray casts, gripper yaw)."""
+
+    obj: str | None = None  # the object held or worked on (its contacts are ignored)
+    yaw: float = 0.0  # gripper yaw while pointing down
+    phases: list[Phase]
+
+    def __init__(self, scene: BDDLScene):
+        self.scene = scene
+
+    def after(self, phase: str) -> str | None:
+        """Called when a phase ends; returns the phase to jump to, if not the next."""
+        return None
+
+    def eef(self) -> np.ndarray:
+        robot = self.scene.robots[0]
+        return self.scene.mj_data.site_xpos[robot.eef_site_id["right"]].copy()
+
+    def current_yaw(self) -> float:
+        robot = self.scene.robots[0]
+        finger_axis = self.scene.mj_data.site_xmat[robot.eef_site_id["right"]].reshape(3, 3)[:, 0]
+        return float(np.arctan2(-finger_axis[0], finger_axis[1]))
+
+    def _gripper_yaw(self, direction: float, centre: np.ndarray, turn: float = 0.0) -> float:
+        """Yaw that closes the fingers along ``direction``. The gripper is symmetric under pi,
+        so of the equivalent yaws take the one that keeps the wrist joint (q7) mid-range:
+        pointing down, q7 moves by roughly (change of base yaw q1) - (change of eef yaw).
+        ``turn`` is a further yaw the skill will apply after grasping (turning a knob)."""
+        robot, data = self.scene.robots[0], self.scene.mj_data
+        q = data.qpos[robot._ref_joint_pos_indexes]
+        yaw_now = self.current_yaw()
+        base = robot.base_pos[:2]
+        q1_change = np.arctan2(centre[1] - base[1], centre[0] - base[0]) - q[0]
+        yaw0 = direction - np.pi / 2
+
+        def cost(yaw: float) -> float:  # least rotation, unless it drives q7 to its limit
+            q7 = q[6] + q1_change - (yaw - yaw_now)
+            after_turn = 3.0 * max(0.0, abs(q7 - turn) - Q7_SAFE) if turn else 0.0
+            return abs(yaw - yaw_now) + 3.0 * max(0.0, abs(q7) - Q7_SAFE) + after_turn
+
+        return float(min((yaw0 + k * np.pi for k in range(-3, 4)), key=cost))
+
+    def _surface_z(self, xy: np.ndarray) -> float:
+        """Height of the highest geom at ``xy``, ignoring the robot and the skill's object."""
+        m, d = self.scene.mj_model, self.scene.mj_data
+        ignore = {-2} if self.obj is None else {-2, self.scene.owner_index(self.obj)}
+        geom = np.array([-1], dtype=np.int32)
+        group = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)  # collision geoms only
+        z = RAY_TOP
+        for _ in range(64):  # step past ignored geoms (each crossed geom: entry, exit)
+            dist = mujoco.mj_ray(m, d, np.array([xy[0], xy[1], z]), np.array([0.0, 0.0, -1.0]),
+                                 group, 1, -1, geom)
+            if dist < 0:
+                return self.scene.table_top_z
+            z -= dist
+            if self.scene.geom_owner[geom[0]] not in ignore:
+                return z
+            z -= 1e-4
+        return z
+
+    def _free_above(self, xy: np.ndarray, z: float) -> bool:
+        return self._surface_z(xy) < z
+
+    def _path_height(self, a: np.ndarray, b: np.ndarray, half_width: float = 0.05) -> float:
+        """Highest obstacle under a corridor (10 cm wide by default) from ``a`` to ``b``."""
+        u = (b - a) / max(np.linalg.norm(b - a), 1e-9)
+        side = np.array([-u[1], u[0]]) * half_width
+        n = max(2, int(np.linalg.norm(b - a) / 0.02))
+        return max(self._surface_z(a + (b - a) * k / n + w * side)
+                   for k in range(n + 1) for w in (-1, 0, 1))
+
+    def down(self, yaw: float) -> np.ndarray:
+        return Rotation.from_euler("z", yaw).as_matrix() @ R_DOWN
+
+
+class PickPlace(Skill):
     """Grasp ``obj`` (rim or body grasp from its ``ObjectInfo``) and set it on ``target``."""
 
     def __init__(self, scene: BDDLScene, obj: str, target: str):
-        self.scene, self.obj, self.target = scene, obj, target
+        super().__init__(scene)
+        self.obj, self.target = obj, target
         ent = scene.entity(obj)
         self.info, self.half_h = ent.info, -float(ent.model.bottom_offset[2])
         self.tried: list[float] = []  # grasp directions already tried
@@ -78,9 +164,10 @@ class PickPlace:
             Phase("close", lambda: self.grip, CLOSE, tol=1.0, min_steps=10, max_steps=10),
             Phase("lift", lambda: np.array([*self.grip[:2], self.travel_z]), CLOSE, tol=0.008),
             # lowering also corrects xy, so carrying may end a few cm short
-            Phase("carry", lambda: self._place_target(above=True), CLOSE, tol=0.03),
+            Phase("carry", lambda: self._place_target(above=True), CLOSE, tol=0.03,
+                  holding=True),
             Phase("lower", lambda: self._place_target(above=False), CLOSE, tol=0.005,
-                  ends_on_stall=True),
+                  ends_on_stall=True, holding=True),
             Phase("release", lambda: self.hold, OPEN, tol=1.0, min_steps=8, max_steps=8),
             Phase("retreat", lambda: self.hold + [0, 0, 0.10], OPEN, tol=0.02, max_steps=30),
         ]
@@ -100,7 +187,6 @@ class PickPlace:
                             self._target_xy()) + self.info.grasp_height + 0.03)
 
     def after(self, phase: str) -> str | None:
-        """Called when a phase ends; returns the phase to jump to, if not the next."""
         if phase == "lower":
             self.hold = self.eef()  # release and retreat from where the object was set down
         held = self.scene.is_grasped(self.obj)
@@ -112,11 +198,6 @@ class PickPlace:
             self._plan()
             return "rise"
         return None
-
-    # --------------------------------------------------------------- geometry
-    def eef(self) -> np.ndarray:
-        robot = self.scene.robots[0]
-        return self.scene.mj_data.site_xpos[robot.eef_site_id["right"]].copy()
 
     def _plan_grasp(self, centre: np.ndarray) -> tuple[float, np.ndarray]:
         """Pick a grasp direction whose finger footprints are free, preferring grip points at
@@ -154,53 +235,6 @@ class PickPlace:
         self.tried.append(a)
         return self._gripper_yaw(a, centre), centre[:2] + r * np.array([np.cos(a), np.sin(a)])
 
-    def _gripper_yaw(self, direction: float, centre: np.ndarray) -> float:
-        """Yaw that closes the fingers along ``direction``. The gripper is symmetric under pi,
-        so of the equivalent yaws take the one that keeps the wrist joint (q7) mid-range:
-        pointing down, q7 moves by roughly (change of base yaw q1) - (change of eef yaw)."""
-        robot, data = self.scene.robots[0], self.scene.mj_data
-        q = data.qpos[robot._ref_joint_pos_indexes]
-        finger_axis = data.site_xmat[robot.eef_site_id["right"]].reshape(3, 3)[:, 0]
-        yaw_now = np.arctan2(-finger_axis[0], finger_axis[1])
-        base = robot.base_pos[:2]
-        q1_change = np.arctan2(centre[1] - base[1], centre[0] - base[0]) - q[0]
-        yaw0 = direction - np.pi / 2
-
-        def cost(yaw: float) -> float:  # least rotation, unless it drives q7 to its limit
-            q7 = q[6] + q1_change - (yaw - yaw_now)
-            return abs(yaw - yaw_now) + 3.0 * max(0.0, abs(q7) - Q7_SAFE)
-
-        return float(min((yaw0 + k * np.pi for k in range(-3, 4)), key=cost))
-
-    def _surface_z(self, xy: np.ndarray) -> float:
-        """Height of the highest geom at ``xy``, ignoring the robot and the held object."""
-        m, d = self.scene.mj_model, self.scene.mj_data
-        ignore = {-2, self.scene.owner_index(self.obj)}
-        geom = np.array([-1], dtype=np.int32)
-        group = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)  # collision geoms only
-        z = RAY_TOP
-        for _ in range(64):  # step past ignored geoms (each crossed geom: entry, exit)
-            dist = mujoco.mj_ray(m, d, np.array([xy[0], xy[1], z]), np.array([0.0, 0.0, -1.0]),
-                                 group, 1, -1, geom)
-            if dist < 0:
-                return self.scene.table_top_z
-            z -= dist
-            if self.scene.geom_owner[geom[0]] not in ignore:
-                return z
-            z -= 1e-4
-        return z
-
-    def _free_above(self, xy: np.ndarray, z: float) -> bool:
-        return self._surface_z(xy) < z
-
-    def _path_height(self, a: np.ndarray, b: np.ndarray) -> float:
-        """Highest obstacle under a 10 cm wide corridor from ``a`` to ``b``."""
-        u = (b - a) / max(np.linalg.norm(b - a), 1e-9)
-        side = np.array([-u[1], u[0]]) * 0.05
-        n = max(2, int(np.linalg.norm(b - a) / 0.02))
-        return max(self._surface_z(a + (b - a) * k / n + w * side)
-                   for k in range(n + 1) for w in (-1, 0, 1))
-
     def _support_top(self) -> float:
         if self.target in self.scene.entities:
             ent = self.scene.entity(self.target)
@@ -222,6 +256,115 @@ class PickPlace:
         return np.array([*(self._target_xy() - offset[:2]), z])
 
 
+class TurnKnob(Skill):
+    """Close the fingers on a knob's fin and yaw the wrist until the knob reaches ``goal``."""
+
+    def __init__(self, scene: BDDLScene, owner: str, joint: str, goal: float):
+        super().__init__(scene)
+        m = scene.mj_model
+        self.joint = f"{owner}_{joint}"
+        self.body = int(m.jnt_bodyid[m.joint(self.joint).id])
+        self.goal = goal
+        d = scene.mj_data
+        centre = d.xpos[self.body].copy()
+        fin_across = d.xmat[self.body].reshape(3, 3)[:, 1]  # the fin is thin along local y
+        sign = float(np.sign(d.xmat[self.body].reshape(3, 3)[:, 2] @ m.jnt_axis[
+            m.joint(self.joint).id] or 1.0))  # world-up rotation turns the knob positively
+        self.turn = sign * (goal - self.angle())
+        self.yaw = self._gripper_yaw(float(np.arctan2(fin_across[1], fin_across[0])), centre,
+                                     turn=self.turn)
+        self.grip = centre + [0, 0, KNOB_GRIP_ABOVE]
+        self.approach_z = max(self.grip[2] + 0.05, self._path_height(self.eef()[:2],
+                              self.grip[:2]) + FINGERTIP_BELOW_SITE + 0.03)
+        rise_xy = self.eef()[:2]
+        reached = (lambda: self.angle() >= goal - 0.05) if goal > self.angle() else (
+            lambda: self.angle() <= goal + 0.05)
+        self.phases = [
+            Phase("rise", lambda: np.array([*rise_xy, self.approach_z]), OPEN, tol=0.02,
+                  align=False),
+            Phase("approach", lambda: np.array([*self.grip[:2], self.approach_z]), OPEN,
+                  tol=0.008),
+            Phase("descend", lambda: self.grip, OPEN, tol=0.004, ends_on_stall=True),
+            Phase("close", lambda: self.grip, CLOSE, tol=1.0, min_steps=10, max_steps=10),
+            Phase("turn", lambda: self.grip, CLOSE, tol=1.0, rot=lambda: self.down(
+                self.yaw + self.turn), done=reached, max_steps=60),
+            Phase("release", lambda: self.grip, OPEN, tol=1.0, min_steps=8, max_steps=8,
+                  rot=lambda: self.down(self.yaw + self.turn)),
+            Phase("retreat", lambda: self.grip + [0, 0, 0.08], OPEN, tol=0.02, max_steps=30,
+                  rot=lambda: self.down(self.yaw + self.turn)),
+        ]
+
+    def angle(self) -> float:
+        return float(self.scene.mj_data.joint(self.joint).qpos[0])
+
+
+class Drawer(Skill):
+    """Open a drawer by closing the fingers around its handle and pulling, or close it by
+    pushing the handle; the gripper points at the cabinet front for both."""
+
+    def __init__(self, scene: BDDLScene, owner: str, joint: str, open_it: bool):
+        super().__init__(scene)
+        self.owner, self.open_it = owner, open_it
+        self.joint = f"{owner}_{joint}"
+        self.site = scene.mj_model.site(f"{owner}_{scene.entity(owner).info.handles[joint]}").id
+        front = scene.body_mat(owner)[:, 0]  # fixtures face local +x
+        self.n = np.array([front[0], front[1], 0.0]) / np.linalg.norm(front[:2])
+        self.yaw = self.current_yaw()
+        self.rot_fwd = self._pointing(-self.n)
+        handle = self.handle()
+        start = self.eef()
+        self.travel_z = max(start[2], handle[2] + 0.1,
+                            self._path_height(start[:2], (handle + DRAWER_STANDOFF * self.n)[:2])
+                            + 0.08)
+        fwd = lambda: self.rot_fwd  # noqa: E731
+        pre = lambda: self.handle() + DRAWER_STANDOFF * self.n  # noqa: E731
+        if open_it:
+            grip = OPEN
+            work = [
+                Phase("reach", self.handle, OPEN, tol=0.004, ends_on_stall=True, rot=fwd),
+                Phase("close", self.handle, CLOSE, tol=1.0, min_steps=10, max_steps=10,
+                      rot=fwd),
+                Phase("pull", lambda: self.handle() + self.n * (DRAWER_OPEN - self.qpos()),
+                      CLOSE, tol=0.004, ends_on_stall=True, rot=fwd,
+                      done=lambda: self.qpos() >= DRAWER_OPEN - 0.005, max_steps=60),
+                Phase("release", self.eef, OPEN, tol=1.0, min_steps=8, max_steps=8, rot=fwd),
+            ]
+        else:
+            grip = CLOSE
+            # fingertips on the handle's face, pushed a little past where it sits when closed
+            work = [Phase("push", lambda: self.handle() - self.n * (self.qpos() + 0.01)
+                          + self.n * (FINGERTIP_BELOW_SITE + 0.006), CLOSE, tol=0.004,
+                          ends_on_stall=True, rot=fwd, done=lambda: self.qpos() < 0.002,
+                          max_steps=60)]
+        self.phases = [
+            Phase("rise", lambda: np.array([*start[:2], self.travel_z]), grip, tol=0.02,
+                  align=False),
+            Phase("swing", lambda: np.array([*pre()[:2], self.travel_z]), grip, tol=0.02,
+                  rot=fwd),
+            Phase("lower", pre, grip, tol=0.006, rot=fwd),
+            *work,
+            Phase("back", lambda: np.array([*pre()[:2], self.handle()[2]]), OPEN, tol=0.02,
+                  rot=fwd, max_steps=30),
+            Phase("lift", lambda: np.array([*pre()[:2], self.travel_z]), OPEN, tol=0.03,
+                  align=False, max_steps=40),
+        ]
+
+    def handle(self) -> np.ndarray:
+        return self.scene.mj_data.site_xpos[self.site].copy()
+
+    def qpos(self) -> float:
+        return float(self.scene.mj_data.joint(self.joint).qpos[0])
+
+    def _pointing(self, d: np.ndarray) -> np.ndarray:
+        """Gripper pointing along horizontal ``d``, fingers closing horizontally: of the two
+        such rolls, the one nearer the current finger axis."""
+        robot = self.scene.robots[0]
+        current = self.scene.mj_data.site_xmat[robot.eef_site_id["right"]].reshape(3, 3)
+        across = np.array([-d[1], d[0], 0.0])
+        if across @ current[:, 0] < 0:
+            across = -across
+        return np.column_stack([across, np.cross(d, across), d])
+
 
 class ScriptedExpert:
     """Solves a task's goal by running one skill per goal fact, in order."""
@@ -234,20 +377,36 @@ class ScriptedExpert:
 
     def reset(self) -> None:
         for fact in self.goal:
-            if fact.predicate not in ("On", "In"):
+            if fact.predicate not in SKILL_ORDER:
                 raise ValueError(
-                    f"the scripted expert has no skill for {fact.predicate} yet; "
-                    "supported goal predicates: On, In")
-        self._facts = list(self.goal)
-        self._skill: PickPlace | None = None
+                    f"the scripted expert has no skill for {fact.predicate}; "
+                    f"supported goal predicates: {', '.join(SKILL_ORDER)}")
+        self._facts = sorted(self.goal, key=lambda f: SKILL_ORDER[f.predicate])
+        self._skill: Skill | None = None
         self._phase, self._steps = 0, 0
 
+    def _skill_for(self, fact: Fact) -> Skill | None:
+        """The skill that makes ``fact`` hold, or None when it already holds."""
+        from flowvla_bench.sim.predicates import holds
+
+        if fact.predicate in ("On", "In"):
+            return PickPlace(self.scene, *fact.args)
+        if holds(self.scene, fact):
+            return None
+        owner, joint = self.scene.articulation(fact.args[0])
+        if fact.predicate in ("TurnOn", "TurnOff"):
+            return TurnKnob(self.scene, owner, joint, KNOB_ON if fact.predicate == "TurnOn"
+                            else KNOB_OFF)
+        if joint in self.scene.entity(owner).info.handles:
+            return Drawer(self.scene, owner, joint, open_it=fact.predicate == "Open")
+        raise ValueError(f"the scripted expert cannot {fact.predicate} {fact.args[0]}: "
+                         f"{owner}'s joint {joint!r} has no handle")
+
     def act(self) -> np.ndarray:
-        if self._skill is None:
+        while self._skill is None:
             if not self._facts:
                 return np.array([0, 0, 0, 0, 0, 0, OPEN])
-            fact = self._facts.pop(0)
-            self._skill = PickPlace(self.scene, *fact.args)
+            self._skill = self._skill_for(self._facts.pop(0))
             self._phase, self._steps, self._best, self._best_step = 0, 0, np.inf, 0
         skill = self._skill
         phase = skill.phases[self._phase]
@@ -259,7 +418,7 @@ class ScriptedExpert:
         if phase.ends_on_stall and np.linalg.norm(target - eef) < CONTACT_ZONE:
             speed = min(speed, CONTACT_SPEED)
         action[:3] = move * min(1.0, speed / max(np.linalg.norm(move), 1e-9))
-        rot_error = self._rot_error(skill.yaw)
+        rot_error = self._rot_error(phase.rot() if phase.rot else skill.down(skill.yaw))
         action[3:6] = np.clip(KP_ROT * rot_error / OSC_ROT_MAX, -1, 1)
         action[6] = phase.gripper
         self._steps += 1
@@ -269,10 +428,11 @@ class ScriptedExpert:
         stalled = phase.ends_on_stall and self._steps - self._best_step >= STALL_STEPS
         aligned = not phase.align or np.linalg.norm(rot_error) < ROT_TOL
         reached = error < phase.tol and aligned and self._steps >= phase.min_steps
-        dropped = phase.name in ("carry", "lower") and not self.scene.is_grasped(skill.obj)
-        if reached or stalled or dropped or self._steps >= phase.max_steps:
+        dropped = phase.holding and not self.scene.is_grasped(skill.obj)
+        finished = phase.done is not None and phase.done()
+        if reached or stalled or dropped or finished or self._steps >= phase.max_steps:
             logger.debug("%s: %s ended after %d steps (error %.4f, stalled %s)",
-                         skill.obj, phase.name, self._steps, error, stalled)
+                         type(skill).__name__, phase.name, self._steps, error, stalled)
             jump = skill.after(phase.name)
             names = [p.name for p in skill.phases]
             self._phase = names.index(jump) if jump else self._phase + 1
@@ -281,9 +441,7 @@ class ScriptedExpert:
                 self._skill = None
         return action
 
-    def _rot_error(self, yaw: float) -> np.ndarray:
+    def _rot_error(self, desired: np.ndarray) -> np.ndarray:
         robot = self.scene.robots[0]
         current = self.scene.mj_data.site_xmat[robot.eef_site_id["right"]].reshape(3, 3)
-        desired = Rotation.from_euler("z", yaw).as_matrix() @ R_DOWN
         return Rotation.from_matrix(desired @ current.T).as_rotvec()
-

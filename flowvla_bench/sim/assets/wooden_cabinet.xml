@@ -1,6 +1,7 @@
 <!-- Defaults are written out on each element: robosuite merges bodies, not <default>.
      A wooden cabinet with three drawers on slide joints. Front faces local +x.
-     Drawer joints: 0 = closed, 0.16 = fully open. -->
+     Drawer joints: 0 = closed, 0.16 = fully open. Handles are vertical bars on a web,
+     3.5 cm proud of the front, so a gripper pointing at the front can close around them. -->
 <mujoco model="wooden_cabinet">
   <worldbody>
     <body>
@@ -20,9 +21,10 @@
           <geom group="0" name="top_wall_r" pos="0 -0.122 -0.012" size="0.08 0.003 0.022" type="box" rgba="0.55 0.36 0.2 1" condim="4" friction="1 0.005 0.0001" density="500"/>
           <geom group="0" name="top_wall_b" pos="-0.077 0 -0.012" size="0.003 0.125 0.022" type="box" rgba="0.55 0.36 0.2 1" condim="4" friction="1 0.005 0.0001" density="500"/>
           <geom group="0" name="top_front" pos="0.085 0 -0.009" size="0.005 0.128 0.029" rgba="0.62 0.42 0.24 1" type="box" condim="4" friction="1 0.005 0.0001" density="500"/>
-          <geom group="0" name="top_handle" pos="0.1 0 0.0" size="0.008 0.04 0.006" rgba="0.75 0.75 0.78 1" type="box" condim="4" friction="1 0.005 0.0001" density="500"/>
+          <geom group="0" name="top_handle_web" pos="0.1045 0 0.0" size="0.0145 0.002 0.02" rgba="0.75 0.75 0.78 1" type="box" condim="4" friction="1 0.005 0.0001" density="500"/>
+          <geom group="0" name="top_handle" pos="0.125 0 0.0" size="0.006 0.006 0.025" rgba="0.75 0.75 0.78 1" type="box" condim="4" friction="1.5 0.01 0.0005" density="500"/>
           <site name="top_region" pos="0.02 0 -0.032" size="0.05 0.11 0.001" type="box" rgba="0 0 0 0"/>
-          <site name="top_handle" pos="0.1 0 0.0" size="0.005" rgba="0 0 0 0"/>
+          <site name="top_handle" pos="0.125 0 0.0" size="0.005" rgba="0 0 0 0"/>
         </body>
         <body name="middle_drawer" pos="0 0 0">
           <joint name="middle_drawer" type="slide" axis="1 0 0" range="0 0.16" damping="8" frictionloss="0.5" armature="0.01" limited="true"/>
@@ -31,9 +33,10 @@
           <geom group="0" name="mid_wall_r" pos="0 -0.122 -0.012" size="0.08 0.003 0.022" type="box" rgba="0.55 0.36 0.2 1" condim="4" friction="1 0.005 0.0001" density="500"/>
           <geom group="0" name="mid_wall_b" pos="-0.077 0 -0.012" size="0.003 0.125 0.022" type="box" rgba="0.55 0.36 0.2 1" condim="4" friction="1 0.005 0.0001" density="500"/>
           <geom group="0" name="mid_front" pos="0.085 0 -0.009" size="0.005 0.128 0.029" rgba="0.62 0.42 0.24 1" type="box" condim="4" friction="1 0.005 0.0001" density="500"/>
-          <geom group="0" name="mid_handle" pos="0.1 0 0.0" size="0.008 0.04 0.006" rgba="0.75 0.75 0.78 1" type="box" condim="4" friction="1 0.005 0.0001" density="500"/>
+          <geom group="0" name="mid_handle_web" pos="0.1045 0 0.0" size="0.0145 0.002 0.02" rgba="0.75 0.75 0.78 1" type="box" condim="4" friction="1 0.005 0.0001" density="500"/>
+          <geom group="0" name="mid_handle" pos="0.125 0 0.0" size="0.006 0.006 0.025" rgba="0.75 0.75 0.78 1" type="box" condim="4" friction="1.5 0.01 0.0005" density="500"/>
           <site name="middle_region" pos="0.02 0 -0.032" size="0.05 0.11 0.001" type="box" rgba="0 0 0 0"/>
-          <site name="middle_handle" pos="0.1 0 0.0" size="0.005" rgba="0 0 0 0"/>
+          <site name="middle_handle" pos="0.125 0 0.0" size="0.005" rgba="0 0 0 0"/>
         </body>
         <body name="bottom_drawer" pos="0 0 -0.09">
           <joint name="bottom_drawer" type="slide" axis="1 0 0" range="0 0.16" damping="8" frictionloss="0.5" armature="0.01" limited="true"/>
@@ -42,9 +45,10 @@
           <geom group="0" name="bot_wall_r" pos="0 -0.122 -0.012" size="0.08 0.003 0.022" type="box" rgba="0.55 0.36 0.2 1" condim="4" friction="1 0.005 0.0001" density="500"/>
           <geom group="0" name="bot_wall_b" pos="-0.077 0 -0.012" size="0.003 0.125 0.022" type="box" rgba="0.55 0.36 0.2 1" condim="4" friction="1 0.005 0.0001" density="500"/>
           <geom group="0" name="bot_front" pos="0.085 0 -0.009" size="0.005 0.128 0.029" rgba="0.62 0.42 0.24 1" type="box" condim="4" friction="1 0.005 0.0001" density="500"/>
-          <geom group="0" name="bot_handle" pos="0.1 0 0.0" size="0.008 0.04 0.006" rgba="0.75 0.75 0.78 1" type="box" condim="4" friction="1 0.005 0.0001" density="500"/>
+          <geom group="0" name="bot_handle_web" pos="0.1045 0 0.0" size="0.0145 0.002 0.02" rgba="0.75 0.75 0.78 1" type="box" condim="4" friction="1 0.005 0.0001" density="500"/>
+          <geom group="0" name="bot_handle" pos="0.125 0 0.0" size="0.006 0.006 0.025" rgba="0.75 0.75 0.78 1" type="box" condim="4" friction="1.5 0.01 0.0005" density="500"/>
           <site name="bottom_region" pos="0.02 0 -0.032" size="0.05 0.11 0.001" type="box" rgba="0 0 0 0"/>
-          <site name="bottom_handle" pos="0.1 0 0.0" size="0.005" rgba="0 0 0 0"/>
+          <site name="bottom_handle" pos="0.125 0 0.0" size="0.005" rgba="0 0 0 0"/>
         </body>
       </body>
       <site rgba="0 0 0 0" size="0.005" pos="0 0 -0.14" name="bottom_site"/>

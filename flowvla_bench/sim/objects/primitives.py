@@ -28,6 +28,7 @@ class ObjectInfo:
     grasp_height: float = 0.0  # above the object's bottom
     regions: tuple[str, ...] = ()
     joints: dict[str, str] = field(default_factory=dict)  # region -> joint that opens it
+    handles: dict[str, str] = field(default_factory=dict)  # drawer joint -> its handle site
 
 
 def ring(n: int, r_in: float, r_out: float, half_h: float, z: float, rgba,
