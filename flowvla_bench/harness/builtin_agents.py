@@ -1,0 +1,125 @@
+"""Built-in agents: ``random``, ``scripted`` (the privileged oracle) and ``sb3``.
+
+``task_info`` (given to ``reset``) holds ``suite``, ``task``, ``task_index``, ``variant``,
+``trial``, ``init_state``, ``seed``, ``max_steps``, ``action_space`` and
+``observation_space`` (of what ``act`` receives), and ``env``: the unwrapped environment.
+``env`` is **privileged** (it exposes the simulator); only the scripted oracle may read it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+
+class RandomAgent:
+    """Uniform random actions in [-1, 1]^7, ``chunk`` at a time, seeded per episode."""
+
+    observation = "none"
+
+    def __init__(self, checkpoint: Path | None = None, chunk: int = 1):
+        if chunk < 1:
+            raise ValueError(f"chunk must be >= 1, got {chunk}")
+        self.chunk = chunk
+        self.rng = np.random.default_rng(0)
+
+    def reset(self, instruction: str, task_info: dict[str, Any]) -> None:
+        self.rng = np.random.default_rng([task_info["seed"], task_info["task_index"]])
+
+    def act(self, obs: Any) -> np.ndarray:
+        return self.rng.uniform(-1.0, 1.0, (self.chunk, 7))
+
+
+class ScriptedAgent:
+    """The privileged scripted expert (the upper bound): it reads object poses from the
+    simulator through ``task_info["env"].scene``. One action per call: it is closed-loop
+    on the true state, so it never plans a chunk open-loop."""
+
+    observation = "none"
+
+    def __init__(self, checkpoint: Path | None = None):
+        self.expert = None
+
+    def reset(self, instruction: str, task_info: dict[str, Any]) -> None:
+        from flowvla_bench.experts.scripted import ScriptedExpert
+
+        scene = getattr(task_info.get("env"), "scene", None)
+        if scene is None:
+            raise ValueError("the scripted agent needs task_info['env'] with a .scene "
+                             "(a TaskSuiteEnv)")
+        self.expert = ScriptedExpert(scene)
+
+    def act(self, obs: Any) -> np.ndarray:
+        return np.asarray(self.expert.act(), dtype=np.float64)[None]
+
+
+# Entries of an SB3 ``data`` file that are cloudpickled but not needed to act: replaced
+# on load so that nothing from the file is unpickled.
+SB3_TRAINING_ONLY = ("lr_schedule", "clip_range", "clip_range_vf", "learning_rate",
+                     "rollout_buffer_class", "replay_buffer_class", "exploration_schedule",
+                     "ent_coef", "target_entropy")
+
+
+class SB3Agent:
+    """Any stable-baselines3 ``model.zip`` (``algo`` names the family: PPO, SAC, ...),
+    acting on ``StateObservation`` vectors through ``model.predict``.
+
+    Loading never unpickles the file: the spaces come from the env, the policy class from
+    ``policy`` (an alias such as ``MlpPolicy``), and training-only schedules are replaced.
+    Weights are read by torch with ``weights_only=True``. A model whose ``data`` holds other
+    pickled entries (e.g. custom ``policy_kwargs``) is refused unless ``trust_pickle`` is set.
+    """
+
+    observation = "state"
+
+    def __init__(self, checkpoint: Path | None = None, algo: str = "PPO",
+                 policy: str = "MlpPolicy", deterministic: bool = True,
+                 trust_pickle: bool = False):
+        import stable_baselines3
+
+        if checkpoint is None:
+            raise ValueError("the sb3 agent needs a checkpoint (a model.zip)")
+        if not hasattr(stable_baselines3, algo):
+            raise ValueError(f"unknown stable-baselines3 algo {algo!r}; valid: A2C, DDPG, "
+                             "DQN, PPO, SAC, TD3")
+        self.algo_cls = getattr(stable_baselines3, algo)
+        if policy not in self.algo_cls.policy_aliases:
+            raise ValueError(f"unknown policy {policy!r} for {algo}; valid: "
+                             f"{', '.join(self.algo_cls.policy_aliases)}")
+        self.checkpoint, self.policy, self.deterministic = Path(checkpoint), policy, deterministic
+        self.trust_pickle = trust_pickle
+        self.model = None
+
+    def _custom_objects(self, task_info: dict[str, Any]) -> dict[str, Any]:
+        with zipfile.ZipFile(self.checkpoint) as z:
+            data = json.loads(z.read("data"))
+        pickled = {k for k, v in data.items() if isinstance(v, dict) and ":serialized:" in v}
+        custom: dict[str, Any] = {
+            "policy_class": self.algo_cls.policy_aliases[self.policy],
+            "observation_space": task_info["observation_space"],
+            "action_space": task_info["action_space"],
+        }
+        custom.update({k: None if k.endswith("_class") else 0.0
+                       for k in SB3_TRAINING_ONLY if k in pickled})
+        left = sorted(pickled - set(custom))
+        if left and not self.trust_pickle:
+            raise ValueError(f"{self.checkpoint}: entries {left} can only be loaded by "
+                             "unpickling; set trust_pickle = true in the agent spec if you "
+                             "trust this file")
+        return custom
+
+    def reset(self, instruction: str, task_info: dict[str, Any]) -> None:
+        if self.model is None:
+            self.model = self.algo_cls.load(self.checkpoint, device="cpu",
+                                            custom_objects=self._custom_objects(task_info))
+
+    def act(self, obs: Any) -> np.ndarray:
+        action, _ = self.model.predict(obs, deterministic=self.deterministic)
+        return np.asarray(action, dtype=np.float64).reshape(1, -1)

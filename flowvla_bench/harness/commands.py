@@ -1,0 +1,162 @@
+"""CLI commands of the harness: ``run``, ``table``, ``agents`` and ``leaderboard``."""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import os
+import shlex
+import sys
+from pathlib import Path
+
+PROTOCOLS = ("visual_matching", "variant_aggregation")
+
+
+def _task_list(arg: str | None, suite) -> list[int]:
+    if arg is None:
+        return list(range(len(suite.task_names)))
+    return [suite.task_index(int(t) if t.strip().isdigit() else t.strip())
+            for t in arg.split(",")]
+
+
+def _variants(args, suite) -> list[str | None]:
+    if args.variant and args.protocol:
+        raise ValueError("give --variant or --protocol, not both")
+    if args.variant:
+        return list(args.variant)
+    if args.protocol == "variant_aggregation":
+        variants = list(getattr(suite, "variants", ()))
+        if not variants:
+            raise ValueError(f"suite {suite.name} declares no variants, so "
+                             "--protocol variant_aggregation has nothing to run")
+        return variants
+    return [None]
+
+
+def command_line() -> str:
+    return "flowvla-bench " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+
+
+def cmd_run(args) -> None:
+    from flowvla_bench.envs.suites import INIT_STATES_PER_TASK, get_suite
+    from flowvla_bench.harness.agent import load_spec
+    from flowvla_bench.harness.runner import RunConfig, run
+    from flowvla_bench.harness.tables import success_table, to_markdown
+
+    suite = get_suite(args.suite)
+    spec = load_spec(args.agent, checkpoint=args.checkpoint, train_seed=args.train_seed)
+    per_task = getattr(suite, "init_states_per_task", INIT_STATES_PER_TASK)
+    if not 1 <= args.trials <= per_task:
+        raise ValueError(f"--trials must be in 1..{per_task} for {suite.name} (one fixed "
+                         f"initial state per trial), got {args.trials}")
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    if args.max_steps is not None and args.max_steps < 1:
+        raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
+    cfg = RunConfig(spec=spec, suite=suite.name, tasks=_task_list(args.tasks, suite),
+                    trials=args.trials, variants=_variants(args, suite), workers=args.workers,
+                    video_every=args.video_every, out=Path(args.out), seed=args.seed,
+                    max_steps=args.max_steps, command=args.command or command_line())
+    records = run(cfg)
+    print(f"\n{len(records)} episodes in {cfg.out_file}\n")
+    for by in (["agent", "suite"], ["agent", "suite", "task"]):
+        cells, _ = success_table(records, by=by)
+        print(to_markdown(cells, by) + "\n")
+
+
+def cmd_table(args) -> None:
+    from flowvla_bench.harness.results import load_records
+    from flowvla_bench.harness.tables import (
+        display_frame,
+        success_table,
+        to_csv_frame,
+        to_markdown,
+    )
+
+    paths = sorted({p for pattern in args.files for p in (glob.glob(pattern) or [pattern])})
+    missing = [p for p in paths if not os.path.isfile(p)]
+    if missing:
+        raise ValueError(f"no such results file(s): {', '.join(missing)}")
+    by = ["agent", "suite"] + [c.strip() for c in (args.by or "").split(",") if c.strip()]
+    cells, per_seed = success_table(load_records(paths), by=by, min_episodes=args.min_episodes)
+    if args.csv:
+        to_csv_frame(cells, per_seed, by).to_csv(args.csv, index=False)
+    if args.markdown:
+        Path(args.markdown).write_text(to_markdown(cells, by, args.min_episodes) + "\n")
+    if args.format == "markdown":
+        print(to_markdown(cells, by, args.min_episodes))
+    elif args.format == "csv":
+        print(to_csv_frame(cells, per_seed, by).to_csv(index=False), end="")
+    else:
+        print(display_frame(cells, by).to_string(index=False))
+
+
+def cmd_agents(args) -> None:
+    import tomllib
+
+    from flowvla_bench.harness.agent import agents_dir, available_agents
+
+    print(f"agents in {agents_dir()} (or pass --agent path/to/spec.toml):")
+    for name in available_agents():
+        data = tomllib.loads((agents_dir() / f"{name}.toml").read_text())
+        print(f"  {name:14s} {data.get('description', data.get('class', ''))}")
+
+
+def cmd_leaderboard(args) -> None:
+    from flowvla_bench.harness.leaderboard import build, check
+
+    root = Path(args.root)
+    if args.action == "build":
+        for path in build(root):
+            print(f"wrote {path}")
+    else:
+        problems = check(root)
+        if problems:
+            print("leaderboard check failed:\n  " + "\n  ".join(problems), file=sys.stderr)
+            raise SystemExit(1)
+        print(f"leaderboard check passed ({root})")
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="evaluate an agent on a suite (parallel, resumable)")
+    p.add_argument("--agent", required=True, help="agent name (agents/<name>.toml) or a spec path")
+    p.add_argument("--suite", required=True)
+    p.add_argument("--tasks", help="comma-separated task indices or names (default: all)")
+    p.add_argument("--trials", type=int, default=50,
+                   help="trials per task; trial i uses fixed initial state i (max 50)")
+    p.add_argument("--variant", action="append",
+                   help="a domain-shift variant, e.g. lighting=darker (repeatable)")
+    p.add_argument("--protocol", choices=PROTOCOLS,
+                   help="visual_matching: the default scene; variant_aggregation: every "
+                        "variant the suite declares")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--video-every", type=int, default=0, metavar="K",
+                   help="save an MP4 of every K-th episode (0: none)")
+    p.add_argument("--out", default="results",
+                   help="a folder (records go to <agent>_<suite>.jsonl) or a .jsonl file")
+    p.add_argument("--seed", type=int, default=0, help="episode seed = seed + trial")
+    p.add_argument("--max-steps", type=int,
+                   help="override the suite's step limit (tests only; recorded)")
+    p.add_argument("--checkpoint", help="override the spec's checkpoint")
+    p.add_argument("--train-seed", type=int, help="override the spec's training seed")
+    p.add_argument("--command", help=argparse.SUPPRESS)  # recorded instead of argv (sweeps)
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("table", help="success tables (95%% Wilson CI) from result records")
+    p.add_argument("files", nargs="+", help="JSONL result files (globs allowed)")
+    p.add_argument("--by", help="extra grouping: any of task,variant,factor (comma-separated)")
+    p.add_argument("--format", choices=("terminal", "markdown", "csv"), default="terminal")
+    p.add_argument("--csv", help="also write the CSV (per-seed rows kept) here")
+    p.add_argument("--markdown", help="also write the Markdown table here")
+    p.add_argument("--min-episodes", type=int, default=20,
+                   help="cells with fewer episodes per seed are marked")
+    p.set_defaults(func=cmd_table)
+
+    p = sub.add_parser("agents", help="list the built-in agent specs")
+    p.set_defaults(func=cmd_agents)
+
+    p = sub.add_parser("leaderboard", help="regenerate or check leaderboards/ from its records")
+    p.add_argument("action", choices=("build", "check"))
+    p.add_argument("--root", default="leaderboards",
+                   help="the leaderboard folder (records in <root>/results/*.jsonl)")
+    p.set_defaults(func=cmd_leaderboard)

@@ -1,0 +1,272 @@
+"""``flowvla-bench run``: episodes over worker processes, resumable, one record each.
+
+Each worker is a spawned process with its own agent, env and GL context; it runs one
+episode at a time and sends the outcome back. The parent alone writes records, so a
+record exists only for a finished episode. A worker that dies (segfault, ``os._exit``,
+OOM kill) is restarted and its episode retried once; a second death is recorded as a
+failed episode with the reason. Rerunning the same command skips every episode that
+already has a record (same agent, checkpoint hash, training seed, suite, task, variant,
+trial and step limit).
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import os
+from collections import deque
+from dataclasses import asdict, dataclass, field
+from multiprocessing.connection import Connection, wait
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from flowvla_bench.harness.agent import AgentSpec
+from flowvla_bench.harness.episode import EpisodeJob, Outcome
+from flowvla_bench.harness.results import RecordWriter, episode_key, read_records
+
+logger = logging.getLogger(__name__)
+MAX_ATTEMPTS = 2  # a dead worker's episode is retried once
+
+
+@dataclass
+class RunConfig:
+    spec: AgentSpec
+    suite: str
+    tasks: list[int]
+    trials: int
+    variants: list[str | None] = field(default_factory=lambda: [None])
+    workers: int = 1
+    video_every: int = 0  # 0: no videos
+    out: Path = Path("results")
+    seed: int = 0  # episode seed = seed + trial
+    max_steps: int | None = None  # None: the suite's limit
+    command: str = ""
+
+    @property
+    def out_file(self) -> Path:
+        if self.out.suffix == ".jsonl":
+            return self.out
+        return self.out / f"{self.spec.name}_{self.suite}.jsonl"
+
+
+def plan_jobs(cfg: RunConfig, max_steps: int) -> list[EpisodeJob]:
+    """Every episode of the run, variant-major then task then trial (workers stay on a
+    task, so they rarely rebuild their env); every ``video_every``-th gets a video."""
+    jobs, index = [], 0
+    video_dir = cfg.out_file.parent / "videos"
+    for variant in cfg.variants:
+        for task in cfg.tasks:
+            for trial in range(cfg.trials):
+                video = None
+                if cfg.video_every and index % cfg.video_every == 0:
+                    tag = f"_{variant.replace('=', '-')}" if variant else ""
+                    video = str(video_dir / f"{cfg.spec.name}_{cfg.suite}_T{task:02d}{tag}"
+                                             f"_trial{trial:02d}.mp4")
+                jobs.append(EpisodeJob(cfg.suite, task, trial, variant, cfg.seed + trial,
+                                       max_steps, video))
+                index += 1
+    return jobs
+
+
+def static_fields(cfg: RunConfig) -> dict[str, Any]:
+    from flowvla_bench.provenance import provenance
+
+    return {"kind": "episode", "agent": cfg.spec.name,
+            "checkpoint": str(cfg.spec.checkpoint) if cfg.spec.checkpoint else None,
+            "checkpoint_hash": cfg.spec.checkpoint_hash(), "train_seed": cfg.spec.train_seed,
+            "command": cfg.command, **provenance()}
+
+
+def make_record(static: dict[str, Any], job: EpisodeJob, outcome: Outcome) -> dict[str, Any]:
+    out = asdict(outcome)
+    out.pop("env_broken")
+    return {**static, "suite": job.suite, "task_index": job.task_index, "variant": job.variant,
+            "trial": job.trial, "init_state": job.trial, "seed": job.seed,
+            "max_steps": job.max_steps, **out}
+
+
+# ------------------------------------------------------------------ worker process
+def _worker_main(conn: Connection, spec: AgentSpec, threads: int) -> None:
+    """Runs in a spawned process: build the agent once, then one episode per message."""
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ.setdefault(var, str(threads))
+    import flowvla_bench  # noqa: F401  (GL backend, env registration)
+    from flowvla_bench.envs.suites import get_suite
+    from flowvla_bench.harness.agent import build_agent
+    from flowvla_bench.harness.episode import make_env, run_episode
+
+    try:
+        agent = build_agent(spec)
+    except Exception as exc:
+        conn.send(("fatal", f"{type(exc).__name__}: {exc}"))
+        return
+    conn.send(("ready", None))
+    env, env_key = None, None
+    try:
+        while True:
+            try:
+                job = conn.recv()
+            except EOFError:  # the parent is gone
+                return
+            if job is None:
+                return
+            suite = get_suite(job.suite)
+            key = (job.suite, job.task_index, job.variant)
+            if key != env_key:
+                if env is not None:
+                    env.close()
+                env, env_key = None, None
+                try:
+                    env = make_env(suite, job.task_index, job.variant, agent.observation,
+                                   spec.env, job.max_steps)
+                    env_key = key
+                except Exception as exc:
+                    conn.send(("fatal", f"cannot make the env for {key}: "
+                                        f"{type(exc).__name__}: {exc}"))
+                    return
+            outcome = run_episode(env, agent, suite, job)
+            if outcome.env_broken:
+                env.close()
+                env, env_key = None, None
+            try:
+                conn.send(("done", outcome))
+            except (BrokenPipeError, OSError):
+                return
+    finally:
+        if env is not None:
+            env.close()
+
+
+class Worker:
+    def __init__(self, spec: AgentSpec, threads: int):
+        ctx = mp.get_context("spawn")  # fresh interpreter: no inherited GL context or threads
+        self.conn, child = ctx.Pipe()
+        self.process = ctx.Process(target=_worker_main, args=(child, spec, threads),
+                                   daemon=True)
+        self.process.start()
+        child.close()
+        self.job: EpisodeJob | None = None
+        self.attempt = 0
+        self.ready = False
+
+    def stop(self) -> None:
+        try:
+            self.conn.send(None)
+        except (BrokenPipeError, OSError):
+            pass
+        self.process.join(timeout=10)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join()
+
+
+class WorkerFatal(ValueError):
+    """A worker could not build its agent or env: a configuration error, not an episode's."""
+
+
+def run_jobs(cfg: RunConfig, jobs: list[EpisodeJob], writer: RecordWriter,
+             static: dict[str, Any], done_success: list[bool]) -> list[dict[str, Any]]:
+    """Run ``jobs`` over ``cfg.workers`` processes, writing a record per finished episode."""
+    threads = max(1, (os.cpu_count() or 1) // max(1, cfg.workers))
+    n_workers = max(1, min(cfg.workers, len(jobs)))
+    queue: deque[tuple[EpisodeJob, int]] = deque((j, 0) for j in jobs)
+    workers = [Worker(cfg.spec, threads) for _ in range(n_workers)]
+    new_records: list[dict[str, Any]] = []
+    bar = tqdm(total=len(jobs), desc=f"{cfg.spec.name} on {cfg.suite}", unit="ep")
+    successes = list(done_success)
+
+    def finish(job: EpisodeJob, outcome: Outcome) -> None:
+        record = make_record(static, job, outcome)
+        writer.write(record)
+        new_records.append(record)
+        successes.append(bool(record["success"]))
+        bar.set_postfix(success=f"{sum(successes) / len(successes):.1%}",
+                        n=len(successes), refresh=False)
+        bar.update(1)
+
+    def dispatch(w: Worker) -> None:
+        if w.ready and w.job is None and queue:
+            w.job, w.attempt = queue.popleft()
+            w.conn.send(w.job)
+
+    try:
+        while queue or any(w.job is not None for w in workers):
+            for w in workers:
+                dispatch(w)
+            wait([w.conn for w in workers] + [w.process.sentinel for w in workers])
+            for i, w in enumerate(workers):
+                message, dead = None, False
+                if w.conn.poll():
+                    try:
+                        message = w.conn.recv()
+                    except (EOFError, OSError):
+                        dead = True
+                if message is None and not dead and w.process.is_alive():
+                    continue
+                if message is None:  # the process died (or is exiting: its pipe is closed)
+                    w.process.join(timeout=10)
+                    if w.process.is_alive():
+                        w.process.kill()
+                        w.process.join()
+                    code = w.process.exitcode
+                    job, attempt = w.job, w.attempt
+                    if job is None and not w.ready:
+                        raise WorkerFatal(f"a worker died while starting (exit code {code})")
+                    if job is not None:
+                        if attempt + 1 < MAX_ATTEMPTS:
+                            logger.warning("worker died (exit code %s) in %s; retrying",
+                                           code, job)
+                            queue.appendleft((job, attempt + 1))
+                        else:
+                            finish(job, Outcome(
+                                task=_task_name(job), failure_reason=(
+                                    f"worker process died (exit code {code}) on all "
+                                    f"{MAX_ATTEMPTS} attempts")))
+                    workers[i] = Worker(cfg.spec, threads)
+                    continue
+                kind, payload = message
+                if kind == "fatal":
+                    raise WorkerFatal(payload)
+                if kind == "ready":
+                    w.ready = True
+                elif kind == "done":
+                    job, w.job = w.job, None
+                    finish(job, payload)
+    finally:
+        bar.close()
+        for w in workers:
+            w.stop()
+    return new_records
+
+
+def _task_name(job: EpisodeJob) -> str:
+    from flowvla_bench.envs.suites import get_suite
+
+    return get_suite(job.suite).task_names[job.task_index]
+
+
+def run(cfg: RunConfig) -> list[dict[str, Any]]:
+    """Run the missing episodes of ``cfg``; returns all of its records (old and new)."""
+    from flowvla_bench.envs.suites import get_suite
+    from flowvla_bench.harness.episode import step_limit
+
+    suite = get_suite(cfg.suite)
+    max_steps = cfg.max_steps or step_limit(suite)
+    jobs = plan_jobs(cfg, max_steps)
+    static = static_fields(cfg)
+    wanted = {episode_key({**static, **make_record(static, j, Outcome(task=""))}): j
+              for j in jobs}
+    old = []
+    if cfg.out_file.exists():
+        old = [r for r in read_records(cfg.out_file).records if episode_key(r) in wanted]
+    done = {episode_key(r) for r in old}
+    todo = [j for k, j in wanted.items() if k not in done]
+    logger.info("%d episodes planned, %d already recorded, %d to run", len(jobs),
+                len(done), len(todo))
+    if not todo:
+        return old
+    with RecordWriter(cfg.out_file) as writer:
+        new = run_jobs(cfg, todo, writer, static, [bool(r["success"]) for r in old])
+    return old + new

@@ -1,0 +1,150 @@
+"""Success tables from episode records: 95% Wilson intervals, training seeds, grasp.
+
+A cell is one group of records (e.g. agent x suite). Within a cell each training seed gets
+its own success rate and Wilson interval; a cell with several seeds reports the mean and
+standard deviation across seeds, and the per-seed rows stay in the CSV. A cell with fewer
+than ``min_episodes`` episodes per seed is marked, not hidden.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from scipy.stats import binomtest
+
+MIN_EPISODES = 20  # per seed; fewer and the cell is marked FEW
+FEW = "†"
+GROUP_COLUMNS = ("agent", "suite", "task", "variant", "factor")
+NO_VARIANT = "none"  # the default scene (no domain shift); SimplerEnv's visual matching
+
+
+def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """The Wilson score interval of a binomial proportion (scipy's ``binomtest``)."""
+    if n <= 0:
+        return (float("nan"), float("nan"))
+    ci = binomtest(int(successes), int(n)).proportion_ci(confidence_level=confidence,
+                                                          method="wilson")
+    return float(ci.low), float(ci.high)
+
+
+def records_frame(records: Sequence[dict[str, Any]]) -> pd.DataFrame:
+    """Records as a DataFrame with the columns tables group by filled in."""
+    if not records:
+        raise ValueError("no episode records to tabulate")
+    df = pd.DataFrame.from_records(list(records))
+    for col, default in (("train_seed", None), ("grasp", None), ("variant", None),
+                         ("task", None)):
+        if col not in df:
+            df[col] = default
+    df = df[df.get("kind", pd.Series("episode", index=df.index)).fillna("episode")
+            == "episode"].copy()
+    df["variant"] = df["variant"].fillna(NO_VARIANT).astype(str)
+    df["factor"] = df["variant"].map(lambda v: v.split("=")[0] if v != NO_VARIANT else v)
+    # Seeds are grouped on; None (agents without a training seed) must be a value too.
+    df["train_seed"] = df["train_seed"].map(lambda s: "-" if s is None or s != s else str(s))
+    df["success"] = df["success"].astype(bool)
+    return df
+
+
+def _seed_rows(df: pd.DataFrame, by: list[str], min_episodes: int) -> pd.DataFrame:
+    rows = []
+    for keys, g in df.groupby(by + ["train_seed"], sort=True, dropna=False):
+        k, n = int(g["success"].sum()), len(g)
+        lo, hi = wilson_interval(k, n)
+        grasp = g["grasp"].dropna()
+        rows.append({**dict(zip(by + ["train_seed"], keys, strict=True)), "n": n,
+                     "successes": k, "success": k / n, "ci_low": lo, "ci_high": hi,
+                     "grasp": float(grasp.astype(float).mean()) if len(grasp) else np.nan,
+                     "few": n < min_episodes})
+    return pd.DataFrame(rows)
+
+
+def success_table(records: Sequence[dict[str, Any]] | pd.DataFrame,
+                  by: Sequence[str] = ("agent", "suite"),
+                  min_episodes: int = MIN_EPISODES) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(cells, per_seed). ``cells`` has one row per group of ``by``:
+
+    ``n_seeds``, ``n`` (all episodes), ``success`` (the seed mean), ``success_std``
+    (across seeds; NaN for one seed), ``ci_low``/``ci_high`` (the Wilson interval of the
+    single seed, NaN for several seeds: their CIs are in ``per_seed``), ``grasp`` and
+    ``few`` (some seed has fewer than ``min_episodes`` episodes).
+    """
+    by = list(by)
+    bad = [c for c in by if c not in GROUP_COLUMNS]
+    if bad:
+        raise ValueError(f"cannot group by {bad}; valid: {', '.join(GROUP_COLUMNS)}")
+    df = records if isinstance(records, pd.DataFrame) else records_frame(records)
+    per_seed = _seed_rows(df, by, min_episodes)
+    cells = []
+    for keys, g in per_seed.groupby(by, sort=True, dropna=False):
+        keys = keys if isinstance(keys, tuple) else (keys,)
+        one = len(g) == 1
+        cells.append({**dict(zip(by, keys, strict=True)), "n_seeds": len(g),
+                      "n": int(g["n"].sum()), "successes": int(g["successes"].sum()),
+                      "success": float(g["success"].mean()),
+                      "success_std": float(g["success"].std(ddof=1)) if not one else np.nan,
+                      "ci_low": float(g["ci_low"].iloc[0]) if one else np.nan,
+                      "ci_high": float(g["ci_high"].iloc[0]) if one else np.nan,
+                      "grasp": float(g["grasp"].mean()) if g["grasp"].notna().any()
+                      else np.nan,
+                      "few": bool(g["few"].any())})
+    return pd.DataFrame(cells), per_seed
+
+
+def format_cell(row: pd.Series | dict[str, Any], with_n: bool = True) -> str:
+    """``62.0% [48.2, 74.1] n=50`` for one seed; ``61.3 ± 4.2% (3 seeds) n=150`` for many."""
+    if row["n_seeds"] > 1:
+        text = f"{100 * row['success']:.1f} ± {100 * row['success_std']:.1f}% " \
+               f"({row['n_seeds']} seeds)"
+    else:
+        text = f"{100 * row['success']:.1f}% [{100 * row['ci_low']:.1f}, " \
+               f"{100 * row['ci_high']:.1f}]"
+    if with_n:
+        text += f" n={row['n']}"
+    return text + (f" {FEW}" if row["few"] else "")
+
+
+def format_grasp(row: pd.Series | dict[str, Any]) -> str:
+    g = row.get("grasp", np.nan)
+    return "—" if g is None or g != g else f"{100 * g:.1f}%"
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A GitHub Markdown table (no tabulate dependency; cells are already strings)."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c).replace("|", "\\|") for c in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def display_frame(cells: pd.DataFrame, by: Sequence[str]) -> pd.DataFrame:
+    """The cells as strings: group columns, success (with CI or ± std), n, grasp."""
+    out = cells[list(by)].astype(str).copy()
+    out["success (95% Wilson CI)"] = [format_cell(r, with_n=False) for _, r in cells.iterrows()]
+    out["n"] = cells["n"].astype(int).astype(str)
+    if cells["grasp"].notna().any():
+        out["grasp"] = [format_grasp(r) for _, r in cells.iterrows()]
+    return out
+
+
+def to_markdown(cells: pd.DataFrame, by: Sequence[str],
+                min_episodes: int = MIN_EPISODES) -> str:
+    shown = display_frame(cells, by)
+    text = markdown_table(list(shown.columns), shown.values.tolist())
+    if cells["few"].any():
+        text += f"\n\n{FEW} fewer than {min_episodes} episodes (per seed) in this cell."
+    return text
+
+
+def to_csv_frame(cells: pd.DataFrame, per_seed: pd.DataFrame, by: Sequence[str]) -> pd.DataFrame:
+    """Long CSV: one row per (cell, training seed) with its own CI, then one ``mean`` row
+    per cell that has several seeds."""
+    seeds = per_seed.assign(row="seed", success_std=np.nan)
+    multi = cells[cells["n_seeds"] > 1].assign(row="mean", train_seed="all")
+    cols = list(by) + ["row", "train_seed", "n", "successes", "success", "success_std",
+                       "ci_low", "ci_high", "grasp", "few"]
+    frames = [f for f in (seeds, multi) if len(f)]
+    return pd.concat(frames, ignore_index=True).reindex(columns=cols).sort_values(
+        list(by) + ["row"], kind="stable").reset_index(drop=True)

@@ -1,0 +1,170 @@
+"""The runner: protocol, records, faulty agents, worker crashes, resume after SIGKILL, video."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flowvla_bench.harness.agent import load_spec
+from flowvla_bench.harness.results import EPISODE_FIELDS, episode_key, read_records
+from flowvla_bench.harness.runner import RunConfig, run
+
+HERE = Path(__file__).resolve().parent
+MODULE = Path(__file__).stem  # workers import the agents below from this module
+
+
+class FaultyAgent:
+    """Fails in the way its ``mode`` says, on trial 0 only; acts at random otherwise."""
+
+    observation = "proprio"
+
+    def __init__(self, checkpoint=None, mode="raise"):
+        self.mode, self.trial = mode, 0
+
+    def reset(self, instruction, task_info):
+        self.trial = task_info["trial"]
+        assert isinstance(instruction, str) and instruction
+
+    def act(self, obs):
+        assert obs.shape == (8,), "a proprio agent gets the proprio vector"
+        if self.trial == 0:
+            if self.mode == "raise":
+                raise RuntimeError("policy exploded")
+            if self.mode == "shape":
+                return np.zeros(7)
+            if self.mode == "nan":
+                return np.full((2, 7), np.nan)
+        return np.zeros((3, 7))
+
+
+class CrashAgent:
+    """Kills its own worker process on trial 0 (logging each attempt to a file)."""
+
+    observation = "none"
+
+    def __init__(self, checkpoint=None, log=""):
+        self.log, self.trial = log, 0
+
+    def reset(self, instruction, task_info):
+        self.trial = task_info["trial"]
+
+    def act(self, obs):
+        if self.trial == 0:
+            with open(self.log, "a") as f:
+                f.write("crash\n")
+            os._exit(1)
+        return np.zeros((1, 7))
+
+
+def write_spec(path: Path, cls: str, **settings) -> Path:
+    lines = [f'class = "{cls}"', "[settings]"]
+    lines += [f"{k} = {json.dumps(v)}" for k, v in settings.items()]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def config(agent: str, out: Path, **kw) -> RunConfig:
+    kw = {"suite": "libero_spatial", "tasks": [0], "trials": 2, "max_steps": 15,
+          "command": "pytest", **kw}
+    return RunConfig(spec=load_spec(agent), out=out, **kw)
+
+
+def test_random_agent_episodes_have_all_record_fields_and_a_video(tmp_path):
+    records = run(config("random", tmp_path, trials=2, video_every=2))
+    assert len(records) == 2
+    for r in records:
+        assert set(EPISODE_FIELDS) <= set(r), f"missing {set(EPISODE_FIELDS) - set(r)}"
+        assert r["steps"] == 15 and r["success"] is False
+        assert r["failure_reason"] == "step limit 15 reached"
+        assert r["init_state"] == r["trial"] and r["agent"] == "random"
+        assert r["git_sha"] and r["version"]
+    assert [r["trial"] for r in records] == [0, 1]
+    video = Path(records[0]["video"])
+    assert video.exists() and video.stat().st_size > 1000, "trial 0 (every 2nd) has a video"
+    assert records[1]["video"] is None
+    import imageio.v2 as imageio
+
+    with imageio.get_reader(str(video), format="FFMPEG") as reader:
+        frames = [frame for frame in reader]  # list() would ask len(): inf for a stream
+    assert frames[0].shape == (256, 256, 3)
+    assert len(frames) == 1 + 15, "one frame after the no-op wait, then one per step"
+
+
+def test_scripted_agent_solves_its_task_within_the_suite_limit(tmp_path):
+    (record,) = run(config("scripted", tmp_path, trials=1, max_steps=None))
+    assert record["max_steps"] == 220, "the step limit comes from the suite's env spec"
+    assert record["success"] is True, record["failure_reason"]
+    assert record["failure_reason"] is None and 0 < record["steps"] < 220
+
+
+@pytest.mark.parametrize(("mode", "reason"), [
+    ("raise", "agent act() raised RuntimeError: policy exploded"),
+    ("shape", "agent returned an action chunk of shape (7,); expected (n, 7)"),
+    ("nan", "agent returned NaN or inf"),
+])
+def test_a_faulty_agent_fails_its_episode_with_the_reason_and_the_run_goes_on(
+        tmp_path, monkeypatch, mode, reason):
+    monkeypatch.syspath_prepend(str(HERE))
+    spec = write_spec(tmp_path / "faulty.toml", f"{MODULE}:FaultyAgent", mode=mode)
+    cfg = RunConfig(spec=load_spec(str(spec)), suite="libero_spatial", tasks=[0], trials=2,
+                    max_steps=12, out=tmp_path, command="pytest")
+    bad, good = sorted(run(cfg), key=lambda r: r["trial"])
+    assert bad["success"] is False and bad["failure_reason"].startswith(reason), bad
+    assert good["failure_reason"] == "step limit 12 reached", "the next episode still ran"
+    assert good["steps"] == 12, "chunks of 3 are cut at the step limit"
+
+
+def test_a_dead_worker_is_restarted_and_its_episode_retried_once_then_failed(
+        tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(HERE))
+    log = tmp_path / "crashes.log"
+    spec = write_spec(tmp_path / "crash.toml", f"{MODULE}:CrashAgent", log=str(log))
+    cfg = RunConfig(spec=load_spec(str(spec)), suite="libero_spatial", tasks=[0], trials=2,
+                    max_steps=5, out=tmp_path, command="pytest")
+    records = sorted(run(cfg), key=lambda r: r["trial"])
+    assert log.read_text().count("crash") == 2, "the crashed episode is tried exactly twice"
+    assert [r["trial"] for r in records] == [0, 1]
+    assert records[0]["success"] is False
+    assert "worker process died (exit code 1)" in records[0]["failure_reason"]
+    assert records[1]["steps"] == 5, "a restarted worker runs the remaining episode"
+
+
+def test_rerun_after_sigkill_runs_only_missing_episodes(tmp_path):
+    out = tmp_path / "records.jsonl"
+    cmd = [sys.executable, "-m", "flowvla_bench.cli", "run", "--agent", "random",
+           "--suite", "libero_spatial", "--tasks", "0,1", "--trials", "4", "--max-steps", "25",
+           "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        if out.exists() and out.read_bytes().count(b"\n") >= 2:
+            break
+        assert proc.poll() is None, "the run ended before it could be killed"
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # the parent and its workers, mid-run
+    proc.wait()
+    before = read_records(out).records
+    assert 2 <= len(before) < 8, f"killed mid-run, {len(before)} records"
+    with open(out, "a") as f:  # a writer killed mid-line leaves a half-written record
+        f.write('{"agent": "random", "suite": "libero_spa')
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    loaded = read_records(out)
+    assert not loaded.partial_tail, "the half-written line was cut off"
+    keys = [episode_key(r) for r in loaded.records]
+    assert len(keys) == 8, f"0 lost: expected 8 episodes, got {len(keys)}"
+    assert len(set(keys)) == 8, "0 duplicated"
+    assert loaded.records[:len(before)] == before, "old records are kept as they were"
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    assert len(read_records(out).records) == 8, "a complete run reruns nothing"
+
+
+def test_unknown_agent_error_lists_the_available_agents():
+    with pytest.raises(ValueError, match=r"unknown agent 'nope'; available agents: .*random"):
+        load_spec("nope")

@@ -1,0 +1,112 @@
+"""Success tables: Wilson intervals, training-seed aggregation, grasp, marked small cells."""
+
+import math
+
+import numpy as np
+import pytest
+
+from flowvla_bench.harness.tables import (
+    FEW,
+    success_table,
+    to_csv_frame,
+    to_markdown,
+    wilson_interval,
+)
+
+
+def wilson_closed_form(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson (1927): (p + z²/2n ± z sqrt(p(1-p)/n + z²/4n²)) / (1 + z²/n)."""
+    p = k / n
+    centre = p + z * z / (2 * n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return (centre - half) / (1 + z * z / n), (centre + half) / (1 + z * z / n)
+
+
+@pytest.mark.parametrize(("k", "n", "low", "high"), [
+    # published values (e.g. Newcombe 1998, Table I; Brown, Cai & DasGupta 2001)
+    (0, 10, 0.0, 0.2775),
+    (10, 10, 0.7225, 1.0),
+    (81, 263, 0.2553, 0.3662),
+    (15, 148, 0.0624, 0.1605),
+    (50, 50, 0.9287, 1.0),
+])
+def test_wilson_interval_matches_published_values(k, n, low, high):
+    lo, hi = wilson_interval(k, n)
+    assert lo == pytest.approx(low, abs=1e-4), f"lower bound for {k}/{n}"
+    assert hi == pytest.approx(high, abs=1e-4), f"upper bound for {k}/{n}"
+
+
+@pytest.mark.parametrize(("k", "n"), [(1, 7), (3, 20), (37, 50), (499, 500)])
+def test_wilson_interval_matches_closed_form(k, n):
+    assert wilson_interval(k, n) == pytest.approx(wilson_closed_form(k, n), abs=1e-9)
+
+
+def _records(agent, suite, successes, seed=None, grasps=None, task="t0"):
+    return [{"agent": agent, "suite": suite, "task": task, "variant": None,
+             "train_seed": seed, "success": bool(s),
+             "grasp": None if grasps is None else bool(grasps[i])}
+            for i, s in enumerate(successes)]
+
+
+def test_single_seed_cell_has_its_wilson_interval_and_count():
+    cells, _ = success_table(_records("a", "s", [1] * 30 + [0] * 20))
+    row = cells.iloc[0]
+    assert (row["n"], row["successes"], row["n_seeds"]) == (50, 30, 1)
+    assert (row["ci_low"], row["ci_high"]) == pytest.approx(wilson_interval(30, 50))
+    assert not row["few"]
+
+
+def test_several_training_seeds_give_mean_and_std_and_keep_per_seed_cis():
+    rates = {0: 0.6, 1: 0.8, 2: 0.7}
+    recs = [r for seed, p in rates.items()
+            for r in _records("a", "s", [1] * int(p * 20) + [0] * int((1 - p) * 20 + 0.5),
+                              seed=seed)]
+    cells, per_seed = success_table(recs)
+    row = cells.iloc[0]
+    assert row["n_seeds"] == 3 and row["n"] == 60
+    assert row["success"] == pytest.approx(np.mean(list(rates.values())))
+    assert row["success_std"] == pytest.approx(np.std(list(rates.values()), ddof=1))
+    assert math.isnan(row["ci_low"]), "a multi-seed cell has no single Wilson interval"
+    csv = to_csv_frame(cells, per_seed, ["agent", "suite"])
+    seeds = csv[csv["row"] == "seed"]
+    assert sorted(seeds["train_seed"]) == ["0", "1", "2"]
+    for _, s in seeds.iterrows():
+        assert (s["ci_low"], s["ci_high"]) == pytest.approx(
+            wilson_interval(int(s["successes"]), int(s["n"]))), "per-seed CI kept in the CSV"
+    assert (csv["row"] == "mean").sum() == 1
+    assert "±" in to_markdown(cells, ["agent", "suite"])
+
+
+def test_small_cells_are_marked_not_hidden():
+    recs = _records("a", "s", [1, 0, 1]) + _records("b", "s", [1] * 25)
+    cells, _ = success_table(recs, min_episodes=20)
+    assert list(cells["agent"]) == ["a", "b"], "the small cell is still in the table"
+    assert list(cells["few"]) == [True, False]
+    text = to_markdown(cells, ["agent", "suite"])
+    line_a = next(line for line in text.splitlines() if line.startswith("| a "))
+    assert FEW in line_a and "fewer than 20 episodes" in text
+
+
+def test_grasp_is_reported_where_records_have_it():
+    recs = _records("a", "simpler_x", [1, 0, 0, 0], grasps=[1, 1, 0, 1]) \
+        + _records("b", "libero_spatial", [1, 1])
+    cells, _ = success_table(recs)
+    by_agent = cells.set_index("agent")
+    assert by_agent.loc["a", "grasp"] == pytest.approx(0.75)
+    assert math.isnan(by_agent.loc["b", "grasp"])
+    assert "grasp" in to_markdown(cells, ["agent", "suite"])
+
+
+def test_grouping_by_variant_factor():
+    recs = _records("a", "s", [1, 1]) + [
+        {**r, "variant": v} for r, v in zip(_records("a", "s", [0, 1, 0]),
+                                            ["lighting=darker", "lighting=brighter",
+                                             "table=wood"], strict=True)]
+    cells, _ = success_table(recs, by=["agent", "suite", "factor"])
+    assert dict(zip(cells["factor"], cells["n"], strict=True)) == {
+        "lighting": 2, "none": 2, "table": 1}
+
+
+def test_unknown_grouping_column_is_a_clear_error():
+    with pytest.raises(ValueError, match="valid: agent, suite, task"):
+        success_table(_records("a", "s", [1]), by=["agent", "colour"])
