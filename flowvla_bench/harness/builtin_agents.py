@@ -60,11 +60,15 @@ class ScriptedAgent:
         return np.asarray(self.expert.act(), dtype=np.float64)[None]
 
 
-# Entries of an SB3 ``data`` file that are cloudpickled but not needed to act: replaced
-# on load so that nothing from the file is unpickled.
-SB3_TRAINING_ONLY = ("lr_schedule", "clip_range", "clip_range_vf", "learning_rate",
-                     "rollout_buffer_class", "replay_buffer_class", "exploration_schedule",
-                     "ent_coef", "target_entropy")
+# Entries of an SB3 ``data`` file that are cloudpickled but not needed to act, and what
+# replaces them on load, so that nothing from the file is unpickled. Schedules become
+# constants (they only matter for training); buffers and last observations become None.
+SB3_TRAINING_ONLY: dict[str, Any] = {
+    "lr_schedule": 0.0, "clip_range": 0.0, "clip_range_vf": None, "learning_rate": 0.0,
+    "exploration_schedule": 0.0, "rollout_buffer_class": None, "replay_buffer_class": None,
+    "_last_obs": None, "_last_original_obs": None, "_last_episode_starts": None,
+    "ep_info_buffer": None, "ep_success_buffer": None, "action_noise": None,
+}
 
 
 class SB3Agent:
@@ -106,8 +110,7 @@ class SB3Agent:
             "observation_space": task_info["observation_space"],
             "action_space": task_info["action_space"],
         }
-        custom.update({k: None if k.endswith("_class") else 0.0
-                       for k in SB3_TRAINING_ONLY if k in pickled})
+        custom.update({k: v for k, v in SB3_TRAINING_ONLY.items() if k in pickled})
         left = sorted(pickled - set(custom))
         if left and not self.trust_pickle:
             raise ValueError(f"{self.checkpoint}: entries {left} can only be loaded by "
