@@ -1,0 +1,126 @@
+"""CLI: ``flowvla-bench collect``, ``flowvla-bench flow`` and ``flowvla-bench show``."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+
+def _task_list(arg: str | None) -> tuple[int, ...] | None:
+    return None if arg is None else tuple(int(t) for t in arg.split(","))
+
+
+def cmd_collect(args) -> None:
+    from flowvla_bench.data.collect import CollectConfig, collect
+    from flowvla_bench.provenance import provenance
+
+    config = CollectConfig(suite=args.suite, demos_per_task=args.demos_per_task, out=args.out,
+                           workers=args.workers, keyframe_every=args.keyframe_every,
+                           all_frames=args.all_frames, camera_size=args.camera_size,
+                           tasks=_task_list(args.tasks))
+    summaries = collect(config)
+    prov = provenance()
+    print(f"\n{config.suite}: demos in {Path(args.out) / config.suite} "
+          f"(flowvla-bench {prov['version']}, git {prov['git_sha']})")
+    for s in summaries:
+        rejected = ", ".join(f"{j} ({r})" for j, r in sorted(s["rejected"].items()))
+        print(f"T{s['task']:02d} {s['name']}: kept {s['kept']}/{len(s['attempted'])}"
+              + (f"; rejected init states: {rejected}" if rejected else ""))
+
+
+def _files(paths: list[str]) -> list[Path]:
+    files: list[Path] = []
+    for p in map(Path, paths):
+        files += sorted(p.rglob("*_demo.hdf5")) if p.is_dir() else [p]
+    files = [f for f in files if ".parts" not in f.parts]
+    if not files:
+        raise ValueError(f"no dataset files (*_demo.hdf5) in {', '.join(paths)}")
+    return files
+
+
+def cmd_flow(args) -> None:
+    from flowvla_bench.data.flowmap import FlowMapConfig
+    from flowvla_bench.data.flows import FlowConfig, add_flow, compare
+
+    files = _files(args.paths)
+    if args.compare:
+        methods = tuple(args.compare_methods.split(","))
+        if args.raft_weights and "raft" not in methods:
+            methods += ("raft",)
+        rows = compare(files, methods, args.max_demos, args.raft_weights)
+        print("\n| suite | camera | estimate | EPE visible px | EPE moving px "
+              "| mean moving |f| px | pixels | moving pixels |")
+        print("|---|---|---|---|---|---|---|---|")
+        for r in rows:
+            print(f"| {r['suite']} | {r['camera']} | {r['method']} | {r['epe_visible']:.3f} | "
+                  f"{r['epe_moving']:.3f} | {r['mean_moving_magnitude']:.2f} | {r['pixels']} | "
+                  f"{r['moving_pixels']} |")
+        if args.json:
+            Path(args.json).write_text(json.dumps(rows, indent=1))
+        return
+    config = FlowConfig(method=args.method, keyframe_every=args.keyframe_every,
+                        flowmap=FlowMapConfig(sigma=args.sigma, mapping=args.mapping),
+                        raft_weights=args.raft_weights)
+    stats = {}
+    for path in files:
+        stats[str(path)] = add_flow(path, config)
+        s = stats[str(path)]
+        print(f"{path.name}: {args.method} flow; |f| median {s.get('p50', 0):.2f} px, "
+              f"p99 {s.get('p99', 0):.2f} px, moving pixels (>0.5 px) "
+              f"{s.get('moving_fraction', 0):.1%} with median {s.get('moving_median', 0):.2f} "
+              f"px; m_norm = 1 at {s.get('m_norm_scale_px', 0):.1f} px: the median moving "
+              f"pixel is {s.get('levels_median_moving', 0):.0f} of 255 levels, "
+              f"{s.get('saturated_fraction', 0):.2%} of pixels saturate")
+    if args.json:
+        Path(args.json).write_text(json.dumps(stats, indent=1))
+
+
+def cmd_show(args) -> None:
+    from flowvla_bench.data.show import show
+
+    out = show(args.file, args.demo, args.out, args.display_sigma)
+    print(f"wrote {out}")
+
+
+def add_commands(sub) -> None:
+    p = sub.add_parser("collect", help="collect expert demonstrations into LIBERO-layout HDF5")
+    p.add_argument("--suite", required=True)
+    p.add_argument("--demos-per-task", type=int, default=50,
+                   help="init states tried per task; beyond the fixed ones, extra seeded states")
+    p.add_argument("--out", default="data")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--keyframe-every", type=int, default=10,
+                   help="store images every k steps (k = action chunk length)")
+    p.add_argument("--all-frames", action="store_true", help="store images at every step")
+    p.add_argument("--camera-size", type=int, default=128)
+    p.add_argument("--tasks", help="comma-separated task indices (default: all)")
+    p.set_defaults(func=cmd_collect)
+
+    p = sub.add_parser("flow", help="add optical flow and flow maps to datasets, or compare")
+    p.add_argument("paths", nargs="+", help="dataset files or folders of *_demo.hdf5")
+    p.add_argument("--method", default="exact", choices=("exact", "dis", "farneback", "raft"))
+    p.add_argument("--keyframe-every", type=int, help="default: the dataset's own")
+    p.add_argument("--sigma", type=float, default=0.15, help="VideoJAM scaling coefficient")
+    p.add_argument("--mapping", default="value", choices=("value", "saturation"),
+                   help="m_norm as value (S=1, static black) or saturation (V=1, static white)")
+    p.add_argument("--raft-weights", help="torchvision RAFT weights file (never downloaded)")
+    p.add_argument("--compare", action="store_true",
+                   help="report end-point error of estimates against exact flow; writes nothing")
+    p.add_argument("--compare-methods", default="dis,farneback")
+    p.add_argument("--max-demos", type=int, help="with --compare: demos per file")
+    p.add_argument("--json", help="also write the figures here")
+    p.set_defaults(func=cmd_flow)
+
+    p = sub.add_parser("show", help="contact sheet (.png) or video (.mp4) of one demo")
+    p.add_argument("file")
+    p.add_argument("--demo", type=int, default=0)
+    p.add_argument("--out", required=True)
+    p.add_argument("--display-sigma", type=float,
+                   help="re-encode flow maps with this sigma for viewing (default: stored maps)")
+    p.set_defaults(func=cmd_show)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit("use: flowvla-bench collect|flow|show")
