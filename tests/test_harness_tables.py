@@ -108,5 +108,5 @@ def test_grouping_by_variant_factor():
 
 
 def test_unknown_grouping_column_is_a_clear_error():
-    with pytest.raises(ValueError, match="valid: agent, suite, task"):
+    with pytest.raises(ValueError, match="valid: agent, suite, task_index, task"):
         success_table(_records("a", "s", [1]), by=["agent", "colour"])

@@ -1,4 +1,9 @@
-"""Measure the scripted experts: success per task over the fixed initial states."""
+"""Measure the scripted experts: success per task over the fixed initial states.
+
+This is the quick expert check (no no-op wait steps, no agent interface); the canonical
+evaluation is ``flowvla-bench run --agent scripted`` (``flowvla_bench/harness``), whose
+Wilson interval this module shares.
+"""
 
 from __future__ import annotations
 
@@ -7,8 +12,9 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy.stats import binomtest
 from tqdm import tqdm
+
+from flowvla_bench.harness.tables import wilson_interval as wilson
 
 
 @dataclass
@@ -62,11 +68,6 @@ def evaluate_experts(suite: str, tasks: list[int], trials: int, workers: int) ->
             bar.set_postfix(success=f"{np.mean([r['success'] for r in results]):.1%}")
     bar.close()
     return results
-
-
-def wilson(k: int, n: int) -> tuple[float, float]:
-    ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
-    return float(ci.low), float(ci.high)
 
 
 def success_table(results: list[dict]) -> str:

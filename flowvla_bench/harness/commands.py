@@ -9,7 +9,7 @@ import shlex
 import sys
 from pathlib import Path
 
-PROTOCOLS = ("visual_matching", "variant_aggregation")
+PROTOCOLS = ("visual_matching", "variant_aggregation")  # as in envs/variants.py
 
 
 def _task_list(arg: str | None, suite) -> list[int]:
@@ -20,16 +20,17 @@ def _task_list(arg: str | None, suite) -> list[int]:
 
 
 def _variants(args, suite) -> list[str | None]:
+    """``--variant`` as given, or a protocol's variants (``envs/variants.py``); None is the
+    default scene."""
     if args.variant and args.protocol:
         raise ValueError("give --variant or --protocol, not both")
     if args.variant:
         return list(args.variant)
-    if args.protocol == "variant_aggregation":
-        variants = list(getattr(suite, "variants", ()))
-        if not variants:
-            raise ValueError(f"suite {suite.name} declares no variants, so "
-                             "--protocol variant_aggregation has nothing to run")
-        return variants
+    if args.protocol:
+        from flowvla_bench.envs.variants import protocol_variants
+
+        return [v or None for levels in protocol_variants(args.protocol).values()
+                for v in levels]
     return [None]
 
 

@@ -160,27 +160,44 @@ def simpler_md(df: pd.DataFrame, records: list[dict]) -> str:
                                          "variant aggregation"))
         by = ["agent", "suite", "task"]
         vm = _cells(df[df["protocol"] == "visual matching"], by)
-        va = _cells(df[df["protocol"] == "variant aggregation"], by)
+        fac = _cells(df[df["protocol"] == "variant aggregation"], by + ["factor"])
+        va = _factor_mean(fac)
         keys = sorted(set(vm) | set(va))
         rows = []
         for k in keys:
             row = [*k]
-            for table in (vm, va):
-                c = table.get(k)
-                row += [format_cell(c), format_grasp(c)] if c is not None else [NOT_RUN] * 2
+            c = vm.get(k)
+            row += [format_cell(c), format_grasp(c)] if c is not None else [NOT_RUN] * 2
+            row += list(va[k]) if k in va else [NOT_RUN] * 2
             rows.append(row)
         body = markdown_table(["agent", "suite", "task", "visual matching success",
                                "visual matching grasp", "variant aggregation success",
-                               "variant aggregation grasp"], rows) + _few_note({**vm, **va})
-        fac = _cells(df[df["protocol"] == "variant aggregation"], by + ["factor"])
+                               "variant aggregation grasp"], rows) + _few_note({**vm, **fac})
         if fac:
             frows = [[*k, format_cell(c), format_grasp(c)] for k, c in sorted(fac.items())]
             body += "\n\n### Variant aggregation, per factor\n\n" + markdown_table(
                 ["agent", "suite", "task", "factor", "success", "grasp"], frows)
     intro = ("SimplerEnv-style tasks (paper Q1): success is read at the final step; grasp is "
              "whether the object was grasped at any step. Visual matching is the default "
-             "scene; variant aggregation pools every domain-shift variant. " + CELL_NOTE)
+             "scene. Variant aggregation is SimplerEnv's: the success over each factor's "
+             "levels, then the mean over factors (k = factors with records; n = episodes). "
+             + CELL_NOTE)
     return _page("SimplerEnv-style", intro, body, records)
+
+
+def _factor_mean(fac: dict[tuple, pd.Series]) -> dict[tuple, tuple[str, str]]:
+    """Per (agent, suite, task): the mean over factors of each factor's success (and grasp)."""
+    groups: dict[tuple, list[pd.Series]] = {}
+    for k, c in fac.items():
+        groups.setdefault(k[:-1], []).append(c)
+    out = {}
+    for k, cs in groups.items():
+        n = sum(int(c["n"]) for c in cs)
+        few = f" {FEW}" if any(c["few"] for c in cs) else ""
+        grasps = [c["grasp"] for c in cs if c["grasp"] == c["grasp"]]
+        out[k] = (f"{100 * np.mean([c['success'] for c in cs]):.1f}% (k={len(cs)}) n={n}{few}",
+                  f"{100 * np.mean(grasps):.1f}%" if grasps else "—")
+    return out
 
 
 def ablations_md(df: pd.DataFrame, records: list[dict]) -> str:

@@ -17,7 +17,7 @@ from scipy.stats import binomtest
 
 MIN_EPISODES = 20  # per seed; fewer and the cell is marked FEW
 FEW = "†"
-GROUP_COLUMNS = ("agent", "suite", "task", "variant", "factor")
+GROUP_COLUMNS = ("agent", "suite", "task_index", "task", "variant", "factor")
 NO_VARIANT = "none"  # the default scene (no domain shift); SimplerEnv's visual matching
 
 

@@ -1,0 +1,101 @@
+"""Leaderboards: regenerated from records, checked against them, provenance required."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from flowvla_bench.cli import main
+from flowvla_bench.harness.leaderboard import NOT_RUN, build, check
+from flowvla_bench.harness.tables import wilson_interval
+
+REPO = Path(__file__).resolve().parents[1]
+PROV = {"version": "0.1.0", "git_sha": "abc1234", "command": "flowvla-bench run ...",
+        "checkpoint": None, "checkpoint_hash": None, "train_seed": None, "kind": "episode"}
+
+
+def episode(agent, suite, task_index, trial, success, **kw):
+    return {**PROV, "agent": agent, "suite": suite, "task_index": task_index,
+            "task": f"task_{task_index}", "trial": trial, "init_state": trial, "seed": trial,
+            "variant": None, "success": success, "grasp": None, "steps": 100,
+            "max_steps": 220, "wall_s": 1.0, "failure_reason": None, **kw}
+
+
+def write(root: Path, name: str, records: list[dict]) -> None:
+    (root / "results").mkdir(parents=True, exist_ok=True)
+    with open(root / "results" / name, "a") as f:
+        f.writelines(json.dumps(r) + "\n" for r in records)
+
+
+@pytest.fixture
+def board(tmp_path):
+    write(tmp_path, "scripted.jsonl",
+          [episode("scripted", "libero_spatial", t, i, True) for t in range(2) for i in range(5)])
+    write(tmp_path, "random.jsonl",
+          [episode("random", "libero_spatial", t, i, i == 0) for t in range(2) for i in range(5)])
+    build(tmp_path)
+    return tmp_path
+
+
+def test_built_leaderboard_passes_check_and_shows_the_records(board):
+    assert check(board) == []
+    text = (board / "libero.md").read_text()
+    lo, hi = wilson_interval(2, 10)
+    assert f"20.0% [{100 * lo:.1f}, {100 * hi:.1f}] n=10" in text, "random: 2/10 with its CI"
+    row = next(line for line in text.splitlines() if line.startswith("| scripted |"))
+    assert row.count(NOT_RUN) == 4, "Object, Goal, Long and Avg are not run"
+    assert "`abc1234`" in text and "flowvla-bench run ..." in text, "provenance is stated"
+    for name in ("simpler.md", "ablations.md", "world_model.md", "metaworld.md"):
+        assert NOT_RUN in (board / name).read_text(), f"{name}: empty cells say not run"
+
+
+def test_check_fails_when_the_markdown_was_edited(board):
+    path = board / "libero.md"
+    path.write_text(path.read_text().replace("20.0%", "90.0%"))
+    problems = check(board)
+    assert len(problems) == 1 and "libero.md is not what the records produce" in problems[0]
+    assert "90.0%" in problems[0], "the problem shows the diff"
+
+
+def test_check_fails_when_records_change_without_a_rebuild(board):
+    write(board, "random.jsonl", [episode("random", "libero_spatial", 0, 9, True)])
+    assert any("libero.md is not what the records produce" in p for p in check(board))
+
+
+def test_check_fails_on_a_record_without_provenance(board):
+    bad = episode("random", "libero_spatial", 1, 9, False)
+    del bad["git_sha"]
+    bad["command"] = ""
+    write(board, "random.jsonl", [bad])
+    (problem,) = check(board)
+    assert "results/random.jsonl:11: record lacks provenance (git_sha, command)" in problem
+
+
+def test_simpler_table_has_visual_matching_and_variant_aggregation_with_grasp(tmp_path):
+    suite = "simpler_carrot_on_plate"
+    recs = [episode("scripted", suite, 0, i, i < 3, grasp=True) for i in range(4)]
+    recs += [episode("scripted", suite, 0, i, i < 1, grasp=i < 2, variant=v)
+             for v in ("lighting=darker", "table=wood") for i in range(4)]
+    write(tmp_path, "s.jsonl", recs)
+    build(tmp_path)
+    text = (tmp_path / "simpler.md").read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| scripted |"))
+    assert "75.0% [" in row and "100.0%" in row, "visual matching: 3/4 success, grasp 4/4"
+    assert "25.0% (k=2) n=8" in row and "50.0%" in row, "variant aggregation over 2 factors"
+    assert "per factor" in text
+
+
+def test_leaderboard_cli_build_then_check(board, capsys):
+    main(["leaderboard", "check", "--root", str(board)])
+    assert "passed" in capsys.readouterr().out
+    (board / "ablations.md").write_text("edited\n")
+    with pytest.raises(SystemExit) as exc:
+        main(["leaderboard", "check", "--root", str(board)])
+    assert exc.value.code == 1
+
+
+def test_committed_leaderboards_are_what_their_records_produce():
+    root = REPO / "leaderboards"
+    if not (root / "results").is_dir():
+        pytest.skip("no leaderboards/results in this checkout")
+    assert check(root) == [], "run `flowvla-bench leaderboard build` and commit the result"
