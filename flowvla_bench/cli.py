@@ -27,16 +27,21 @@ def _tasks(arg: str | None, n: int) -> list[int]:
 def cmd_init_states(args) -> None:
     from tqdm import tqdm
 
-    from flowvla_bench.envs.suites import INIT_STATES_PER_TASK, get_suite
+    from flowvla_bench.envs.suites import get_suite
     from flowvla_bench.sim.bddl import load_bddl
+    from flowvla_bench.sim.episode_grid import generate_grid_states
     from flowvla_bench.sim.init_states import generate_init_states, save_init_states
     from flowvla_bench.sim.scene import BDDLScene
 
     suite = get_suite(args.suite)
+    n = suite.init_states_per_task
     for t in tqdm(_tasks(args.tasks, len(suite.task_files)), desc=f"init states {suite.name}"):
         scene = BDDLScene(load_bddl(suite.task_files[t]))
         try:
-            states, rejected = generate_init_states(scene, INIT_STATES_PER_TASK, args.seed + t)
+            if suite.episode_grid:  # fixed grid: nothing is sampled or rejected
+                states, rejected = generate_grid_states(scene, expected=n), 0
+            else:
+                states, rejected = generate_init_states(scene, n, args.seed + t)
             save_init_states(suite.init_states_file(t), states, scene, args.seed + t)
         finally:
             scene.close()
@@ -49,7 +54,12 @@ def cmd_expert(args) -> None:
 
     suite = get_suite(args.suite)
     tasks = _tasks(args.tasks, len(suite.task_files))
-    results = evaluate_experts(suite.name, tasks, args.trials, args.workers)
+    trials = suite.init_states_per_task if args.trials is None else args.trials
+    if not 1 <= trials <= suite.init_states_per_task:
+        raise SystemExit(f"error: --trials must be in 1..{suite.init_states_per_task} for "
+                         f"{suite.name}, got {trials}")
+    args.trials = trials
+    results = evaluate_experts(suite.name, tasks, trials, args.workers)
     from flowvla_bench.provenance import provenance
 
     prov = provenance()
@@ -79,7 +89,8 @@ def main(argv: list[str] | None = None) -> None:
     p = sub.add_parser("expert", help="measure the scripted experts over the init states")
     p.add_argument("--suite", required=True)
     p.add_argument("--tasks", help="comma-separated task indices (default: all)")
-    p.add_argument("--trials", type=int, default=50, help="init states per task (max 50)")
+    p.add_argument("--trials", type=int,
+                   help="init states per task (default and max: the suite's, 50 or 24)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     p.add_argument("--out", help="write one JSON record per episode here")
     p.set_defaults(func=cmd_expert)
@@ -88,8 +99,6 @@ def main(argv: list[str] | None = None) -> None:
         importlib.import_module(module).add_commands(sub)
 
     args = parser.parse_args(argv)
-    if getattr(args, "trials", 1) not in range(1, 51):
-        parser.error("--trials must be in 1..50")
     try:
         args.func(args)
     except ValueError as exc:

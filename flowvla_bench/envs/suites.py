@@ -21,6 +21,13 @@ class Suite:
     name: str  # e.g. "libero_spatial", the folder under tasks/
     id_stem: str  # e.g. "LiberoSpatial", as in FlowVLA/LiberoSpatial-v0
     max_episode_steps: int
+    init_states_per_task: int = INIT_STATES_PER_TASK  # fixed episodes per task
+    # Fixed episodes from the task's grid regions (sim/episode_grid.py), not random sampling.
+    episode_grid: bool = False
+    # SimplerEnv's protocol: no termination on success; success is read at the final step and
+    # means the source object is on the target and touches only the target or the robot.
+    success_at_final_step: bool = False
+    contact_exempt: tuple[str, ...] = ()  # source categories exempt from that contact rule
 
     @cached_property
     def task_files(self) -> list[Path]:
@@ -55,6 +62,17 @@ SUITES: dict[str, Suite] = {
         Suite("libero_object", "LiberoObject", 280),
         Suite("libero_goal", "LiberoGoal", 300),
         Suite("libero_long", "LiberoLong", 520),
+        # SimplerEnv's WidowX tasks, 24 grid episodes each. SimplerEnv gives 60 steps at 5 Hz
+        # (12 s; the eggplant 120, 24 s). Ours are at 20 Hz: 240 steps is the same 12 s, and
+        # the eggplant gets 320 (16 s). The scripted expert's one pick-and-place takes 120 to
+        # 175 steps, so the first 120/160 would cut off most expert episodes.
+        *(Suite(name, stem, steps, init_states_per_task=24, episode_grid=True,
+                success_at_final_step=True, contact_exempt=exempt)
+          for name, stem, steps, exempt in (
+              ("simpler_spoon_on_towel", "SimplerSpoonOnTowel", 240, ("spoon",)),
+              ("simpler_carrot_on_plate", "SimplerCarrotOnPlate", 240, ()),
+              ("simpler_stack_block", "SimplerStackBlock", 240, ()),
+              ("simpler_eggplant_in_basket", "SimplerEggplantInBasket", 320, ()))),
     )
 }
 

@@ -11,8 +11,9 @@ import numpy as np
 from gymnasium import spaces
 from scipy.spatial.transform import Rotation
 
-from flowvla_bench.envs.suites import INIT_STATES_PER_TASK, Suite, get_suite
+from flowvla_bench.envs.suites import Suite, get_suite
 from flowvla_bench.sim.bddl import load_bddl
+from flowvla_bench.sim.episode_metrics import EpisodeMetrics
 from flowvla_bench.sim.init_states import load_init_states
 from flowvla_bench.sim.rendering import SceneRenderer
 from flowvla_bench.sim.scene import CAMERAS, BDDLScene
@@ -39,6 +40,9 @@ class TaskSuiteEnv(gym.Env):
     Values outside [-1, 1] are clipped; NaN, inf or a wrong shape raise ``ValueError``.
     ``reset(options={"task": i or name, "init_state": j})`` picks the task and the fixed
     initial state; without options both are drawn from the seeded ``np_random``.
+    ``info["grasp"]`` says the task's source object was grasped at some step (partial
+    success, ``sim/episode_metrics.py``). Suites with ``success_at_final_step`` (the Simpler
+    ones) judge success by SimplerEnv's rule and do not terminate on success.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
@@ -79,6 +83,13 @@ class TaskSuiteEnv(gym.Env):
         task = load_bddl(self.suite.task_files[index])
         self.scene = BDDLScene(task)
         self.init_states = load_init_states(self.suite.init_states_file(index), self.scene)
+        if len(self.init_states) != self.suite.init_states_per_task:
+            raise ValueError(f"{self.suite.init_states_file(index)} holds {len(self.init_states)} "
+                             f"states, suite {self.suite.name} expects "
+                             f"{self.suite.init_states_per_task}; regenerate with: flowvla-bench "
+                             f"init-states --suite {self.suite.name}")
+        self.metrics = EpisodeMetrics(self.scene, self.suite.success_at_final_step,
+                                      self.suite.contact_exempt)
         self.task_index = index
 
     def _render(self, camera: str) -> np.ndarray:
@@ -106,16 +117,17 @@ class TaskSuiteEnv(gym.Env):
         else:
             index = int(self.np_random.integers(len(self.suite.task_files)))
         state = options.get("init_state")
+        n_states = self.suite.init_states_per_task
         if state is None:
-            state = int(self.np_random.integers(INIT_STATES_PER_TASK))
-        if not (isinstance(state, (int, np.integer)) and 0 <= state < INIT_STATES_PER_TASK):
-            raise ValueError(f"init_state must be an int in 0..{INIT_STATES_PER_TASK - 1}, "
-                             f"got {state!r}")
+            state = int(self.np_random.integers(n_states))
+        if not (isinstance(state, (int, np.integer)) and 0 <= state < n_states):
+            raise ValueError(f"init_state must be an int in 0..{n_states - 1}, got {state!r}")
         self._load_task(index)
         self.scene.reset()
         self.scene.sim.set_state_from_flattened(self.init_states[int(state)])
         self.scene.sim.forward()
         self.init_state = int(state)
+        self.metrics.reset()
         self._warnings = self._warning_counts()
         return self._observation(), self._info(success=False)
 
@@ -129,12 +141,16 @@ class TaskSuiteEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         self.scene.step(np.clip(action, -1.0, 1.0))
         failure = self._instability()
-        success = failure is None and self.scene._check_success()
+        if failure is None:
+            self.metrics.update()
+        success = failure is None and self.metrics.success()
         info = self._info(success=success)
         if failure is not None:
             info["failure_reason"] = failure
             logger.warning("episode ended by simulator instability: %s", failure)
-        return self._observation(), float(success), bool(success or failure), False, info
+        # SimplerEnv's protocol reads success at the final step: no termination on success
+        done = failure is not None or (success and not self.suite.success_at_final_step)
+        return self._observation(), float(success), done, False, info
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -171,7 +187,8 @@ class TaskSuiteEnv(gym.Env):
     def _info(self, success: bool) -> dict[str, Any]:
         return {"instruction": self.instruction, "task": self.suite.task_names[self.task_index],
                 "task_index": self.task_index, "init_state": self.init_state,
-                "is_success": bool(success), "success": bool(success)}
+                "is_success": bool(success), "success": bool(success),
+                "grasp": bool(self.metrics.grasped)}
 
     def _warning_counts(self) -> list[int]:
         return [int(self.scene.mj_data.warning[w].number) for w in BAD_SIM_WARNINGS]

@@ -36,8 +36,9 @@ def task_digest(scene: BDDLScene) -> str:
     return h.hexdigest()[:16]
 
 
-def _stable(scene: BDDLScene) -> str | None:
-    """None if the settled scene is a valid start; else why not."""
+def _stable(scene: BDDLScene, check_init_facts: bool = True) -> str | None:
+    """None if the settled scene is a valid start; else why not. Grid tasks
+    (``episode_grid``) pass ``check_init_facts=False``: their init facts describe a grid."""
     movable = [n for n, e in scene.entities.items() if not e.info.fixture]
     before = {n: scene.body_pos(n) for n in movable}
     for _ in range(CHECK_STEPS):
@@ -49,7 +50,7 @@ def _stable(scene: BDDLScene) -> str | None:
     depth = -min((d.contact.dist[:d.ncon].min() if d.ncon else 0.0), 0.0)
     if depth > MAX_PENETRATION:
         return f"interpenetration {depth * 1000:.1f} mm"
-    for fact in scene.task.init:
+    for fact in scene.task.init if check_init_facts else ():
         if fact.args[0] in scene.entities and not scene.entities[fact.args[0]].info.fixture:
             if not holds(scene, fact):
                 return f"init fact {fact.predicate}{fact.args} does not hold"
