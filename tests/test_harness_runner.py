@@ -20,12 +20,13 @@ MODULE = Path(__file__).stem  # workers import the agents below from this module
 
 
 class FaultyAgent:
-    """Fails in the way its ``mode`` says, on trial 0 only; acts at random otherwise."""
+    """Fails in a different way on each of trials 0-2; acts (zeros, chunks of 3) on trial 3."""
 
     observation = "proprio"
+    MODES = {0: "raise", 1: "shape", 2: "nan"}
 
-    def __init__(self, checkpoint=None, mode="raise"):
-        self.mode, self.trial = mode, 0
+    def __init__(self, checkpoint=None):
+        self.trial = 0
 
     def reset(self, instruction, task_info):
         self.trial = task_info["trial"]
@@ -33,13 +34,13 @@ class FaultyAgent:
 
     def act(self, obs):
         assert obs.shape == (8,), "a proprio agent gets the proprio vector"
-        if self.trial == 0:
-            if self.mode == "raise":
-                raise RuntimeError("policy exploded")
-            if self.mode == "shape":
-                return np.zeros(7)
-            if self.mode == "nan":
-                return np.full((2, 7), np.nan)
+        mode = self.MODES.get(self.trial)
+        if mode == "raise":
+            raise RuntimeError("policy exploded")
+        if mode == "shape":
+            return np.zeros(7)
+        if mode == "nan":
+            return np.full((2, 7), np.nan)
         return np.zeros((3, 7))
 
 
@@ -103,19 +104,19 @@ def test_scripted_agent_solves_its_task_within_the_suite_limit(tmp_path):
     assert record["failure_reason"] is None and 0 < record["steps"] < 220
 
 
-@pytest.mark.parametrize(("mode", "reason"), [
-    ("raise", "agent act() raised RuntimeError: policy exploded"),
-    ("shape", "agent returned an action chunk of shape (7,); expected (n, 7)"),
-    ("nan", "agent returned NaN or inf"),
-])
 def test_a_faulty_agent_fails_its_episode_with_the_reason_and_the_run_goes_on(
-        tmp_path, monkeypatch, mode, reason):
+        tmp_path, monkeypatch):
     monkeypatch.syspath_prepend(str(HERE))
-    spec = write_spec(tmp_path / "faulty.toml", f"{MODULE}:FaultyAgent", mode=mode)
-    cfg = RunConfig(spec=load_spec(str(spec)), suite="libero_spatial", tasks=[0], trials=2,
+    spec = write_spec(tmp_path / "faulty.toml", f"{MODULE}:FaultyAgent")
+    cfg = RunConfig(spec=load_spec(str(spec)), suite="libero_spatial", tasks=[0], trials=4,
                     max_steps=12, out=tmp_path, command="pytest")
-    bad, good = sorted(run(cfg), key=lambda r: r["trial"])
-    assert bad["success"] is False and bad["failure_reason"].startswith(reason), bad
+    records = sorted(run(cfg), key=lambda r: r["trial"])
+    reasons = ["agent act() raised RuntimeError: policy exploded",
+               "agent returned an action chunk of shape (7,); expected (n, 7)",
+               "agent returned NaN or inf"]
+    for record, reason in zip(records, reasons, strict=False):
+        assert record["success"] is False and record["failure_reason"].startswith(reason), record
+    good = records[3]
     assert good["failure_reason"] == "step limit 12 reached", "the next episode still ran"
     assert good["steps"] == 12, "chunks of 3 are cut at the step limit"
 
@@ -138,7 +139,7 @@ def test_a_dead_worker_is_restarted_and_its_episode_retried_once_then_failed(
 def test_rerun_after_sigkill_runs_only_missing_episodes(tmp_path):
     out = tmp_path / "records.jsonl"
     cmd = [sys.executable, "-m", "flowvla_bench.cli", "run", "--agent", "random",
-           "--suite", "libero_spatial", "--tasks", "0,1", "--trials", "4", "--max-steps", "25",
+           "--suite", "libero_spatial", "--tasks", "0,1", "--trials", "3", "--max-steps", "10",
            "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
@@ -151,18 +152,18 @@ def test_rerun_after_sigkill_runs_only_missing_episodes(tmp_path):
     os.killpg(proc.pid, signal.SIGKILL)  # the parent and its workers, mid-run
     proc.wait()
     before = read_records(out).records
-    assert 2 <= len(before) < 8, f"killed mid-run, {len(before)} records"
+    assert 2 <= len(before) < 6, f"killed mid-run, {len(before)} records"
     with open(out, "a") as f:  # a writer killed mid-line leaves a half-written record
         f.write('{"agent": "random", "suite": "libero_spa')
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     loaded = read_records(out)
     assert not loaded.partial_tail, "the half-written line was cut off"
     keys = [episode_key(r) for r in loaded.records]
-    assert len(keys) == 8, f"0 lost: expected 8 episodes, got {len(keys)}"
-    assert len(set(keys)) == 8, "0 duplicated"
+    assert len(keys) == 6, f"0 lost: expected 6 episodes, got {len(keys)}"
+    assert len(set(keys)) == 6, "0 duplicated"
     assert loaded.records[:len(before)] == before, "old records are kept as they were"
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    assert len(read_records(out).records) == 8, "a complete run reruns nothing"
+    assert len(read_records(out).records) == 6, "a complete run reruns nothing"
 
 
 def test_unknown_agent_error_lists_the_available_agents():

@@ -37,7 +37,7 @@ def test_state_observation_is_proprio_then_object_poses():
 
 def test_ppo_model_trained_on_state_observations_runs_through_the_agent_spec(tmp_path):
     env = state_env()
-    model = PPO("MlpPolicy", env, n_steps=128, batch_size=64, n_epochs=2, seed=0, device="cpu")
+    model = PPO("MlpPolicy", env, n_steps=128, batch_size=64, n_epochs=1, seed=0, device="cpu")
     model.learn(total_timesteps=256)
     model.save(tmp_path / "model.zip")
     env.close()

@@ -139,9 +139,20 @@ def _worker_main(conn: Connection, spec: AgentSpec, threads: int) -> None:
             env.close()
 
 
+def _context() -> mp.context.BaseContext:
+    """A forkserver that has imported the simulator stack once: workers (and restarts)
+    fork from it in a fraction of a second, and inherit no GL context, threads or CUDA
+    state from the parent (which may hold any of them)."""
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(["flowvla_bench.harness.worker_preload"])
+    return ctx
+
+
 class Worker:
     def __init__(self, spec: AgentSpec, threads: int):
-        ctx = mp.get_context("spawn")  # fresh interpreter: no inherited GL context or threads
+        ctx = _context()
         self.conn, child = ctx.Pipe()
         self.process = ctx.Process(target=_worker_main, args=(child, spec, threads),
                                    daemon=True)
