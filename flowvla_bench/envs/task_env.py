@@ -11,6 +11,7 @@ import numpy as np
 from gymnasium import spaces
 from scipy.spatial.transform import Rotation
 
+from flowvla_bench.envs import variants
 from flowvla_bench.envs.suites import Suite, get_suite
 from flowvla_bench.sim.bddl import load_bddl
 from flowvla_bench.sim.episode_metrics import EpisodeMetrics
@@ -35,6 +36,9 @@ class TaskSuiteEnv(gym.Env):
         obs_mode: ``"rgb"`` (images and proprio) or ``"proprio"`` (no rendering at all).
         robot_mesh: ``"lowpoly"`` (fast, default) or ``"full"`` robot visual meshes.
         render_mode: ``None`` or ``"rgb_array"`` (the agentview image).
+        variant: domain-shift variant, e.g. ``"lighting=darker,camera=alt1"``
+            (``envs/variants.py``); ``reset(options={"variant": ...})`` overrides it for
+            one episode. ``None`` or ``""`` is the base scene.
 
     Actions are 7 numbers (dx, dy, dz, droll, dpitch, dyaw, gripper; -1 opens, +1 closes).
     Values outside [-1, 1] are clipped; NaN, inf or a wrong shape raise ``ValueError``.
@@ -49,7 +53,7 @@ class TaskSuiteEnv(gym.Env):
 
     def __init__(self, suite: str = "libero_spatial", task: int | str | None = None,
                  camera_size: int = 128, obs_mode: str = "rgb", robot_mesh: str = "lowpoly",
-                 render_mode: str | None = None):
+                 render_mode: str | None = None, variant: str | dict | None = None):
         if obs_mode not in ("rgb", "proprio"):
             raise ValueError(f"obs_mode must be 'rgb' or 'proprio', got {obs_mode!r}")
         if render_mode not in (None, "rgb_array"):
@@ -58,6 +62,11 @@ class TaskSuiteEnv(gym.Env):
         self.fixed_task = None if task is None else self.suite.task_index(task)
         self.camera_size, self.obs_mode, self.robot_mesh = camera_size, obs_mode, robot_mesh
         self.render_mode = render_mode
+        self.variant = variants.parse_variant(variant)
+        self.active_variant = self.variant
+        self.looks: variants.SceneLooks | None = None
+        self._distractors: str | None = None  # distractor level of the loaded scene
+        self._base_states: dict[int, np.ndarray] = {}  # fixed states of the base scenes
         self.action_space = spaces.Box(-1.0, 1.0, (7,), dtype=np.float32)
         obs = {"proprio": spaces.Box(PROPRIO_LOW, -PROPRIO_LOW, dtype=np.float32)}
         if obs_mode == "rgb":
@@ -69,20 +78,33 @@ class TaskSuiteEnv(gym.Env):
         self.task_index: int | None = None
         self.init_state: int | None = None
         if self.fixed_task is not None:
-            self._load_task(self.fixed_task)
+            self._load_task(self.fixed_task, self.variant.level("distractors"))
 
     # ----------------------------------------------------------------- tasks
     @property
     def instruction(self) -> str:
         return self.scene.task.language if self.scene is not None else ""
 
-    def _load_task(self, index: int) -> None:
-        if self.task_index == index:
+    def _load_task(self, index: int, distractors: str | None = None) -> None:
+        if self.task_index == index and self._distractors == distractors:
             return
         self._close_scene()
         task = load_bddl(self.suite.task_files[index])
-        self.scene = BDDLScene(task)
-        self.init_states = load_init_states(self.suite.init_states_file(index), self.scene)
+        if distractors is not None and index not in self._base_states:
+            base = BDDLScene(task)  # the fixed states belong to the scene without distractors
+            try:
+                self._base_states[index] = load_init_states(
+                    self.suite.init_states_file(index), base)
+            finally:
+                base.close()
+        self.scene = BDDLScene(task if distractors is None
+                               else variants.with_distractors(task, distractors))
+        if distractors is None:
+            self._base_states[index] = load_init_states(self.suite.init_states_file(index),
+                                                        self.scene)
+        self.init_states = self._base_states[index]
+        self.looks = variants.SceneLooks(self.scene)
+        self._distractors = distractors
         if len(self.init_states) != self.suite.init_states_per_task:
             raise ValueError(f"{self.suite.init_states_file(index)} holds {len(self.init_states)} "
                              f"states, suite {self.suite.name} expects "
@@ -97,17 +119,22 @@ class TaskSuiteEnv(gym.Env):
         # workers (gymnasium's AsyncVectorEnv builds one env to read its spaces) must not
         # hold an EGL context, or the forked children hang.
         if self.renderer is None:
-            self.renderer = SceneRenderer(self.scene.mj_model, self.scene.mj_data,
-                                          self.camera_size, self.camera_size, self.robot_mesh)
+            with self.looks.unapplied():  # the renderer's model edits become the base look
+                self.renderer = SceneRenderer(self.scene.mj_model, self.scene.mj_data,
+                                              self.camera_size, self.camera_size,
+                                              self.robot_mesh)
         return self.renderer.render(CAMERAS[camera])
 
     # ----------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         options = dict(options or {})
-        unknown = set(options) - {"task", "init_state"}
+        unknown = set(options) - {"task", "init_state", "variant"}
         if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; valid: task, init_state")
+            raise ValueError(f"unknown reset options {sorted(unknown)}; "
+                             "valid: task, init_state, variant")
+        variant = (variants.parse_variant(options["variant"]) if "variant" in options
+                   else self.variant)
         if "task" in options:
             index = self.suite.task_index(options["task"])
             if self.fixed_task is not None and index != self.fixed_task:
@@ -122,10 +149,16 @@ class TaskSuiteEnv(gym.Env):
             state = int(self.np_random.integers(n_states))
         if not (isinstance(state, (int, np.integer)) and 0 <= state < n_states):
             raise ValueError(f"init_state must be an int in 0..{n_states - 1}, got {state!r}")
-        self._load_task(index)
+        self._load_task(index, variant.level("distractors"))
         self.scene.reset()
-        self.scene.sim.set_state_from_flattened(self.init_states[int(state)])
+        if variant.level("distractors") is None:
+            self.scene.sim.set_state_from_flattened(self.init_states[int(state)])
+        else:
+            variants.place_distractors_on(self.scene, self.init_states[int(state)],
+                                          (index, int(state)))
         self.scene.sim.forward()
+        self.looks.apply(variant)
+        self.active_variant = variant
         self.init_state = int(state)
         self.metrics.reset()
         self._warnings = self._warning_counts()
@@ -188,7 +221,7 @@ class TaskSuiteEnv(gym.Env):
         return {"instruction": self.instruction, "task": self.suite.task_names[self.task_index],
                 "task_index": self.task_index, "init_state": self.init_state,
                 "is_success": bool(success), "success": bool(success),
-                "grasp": bool(self.metrics.grasped)}
+                "grasp": bool(self.metrics.grasped), "variant": str(self.active_variant)}
 
     def _warning_counts(self) -> list[int]:
         return [int(self.scene.mj_data.warning[w].number) for w in BAD_SIM_WARNINGS]
