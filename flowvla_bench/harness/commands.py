@@ -57,7 +57,8 @@ def cmd_run(args) -> None:
     cfg = RunConfig(spec=spec, suite=suite.name, tasks=_task_list(args.tasks, suite),
                     trials=args.trials, variants=_variants(args, suite), workers=args.workers,
                     video_every=args.video_every, out=Path(args.out), seed=args.seed,
-                    max_steps=args.max_steps, command=args.command or command_line())
+                    max_steps=args.max_steps, command=args.command or command_line(),
+                    backend=args.backend, ray_address=args.ray_address)
     records = run(cfg)
     print(f"\n{len(records)} episodes in {cfg.out_file}\n")
     for by in (["agent", "suite"], ["agent", "suite", "task"]):
@@ -130,7 +131,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--protocol", choices=PROTOCOLS,
                    help="visual_matching: the default scene; variant_aggregation: every "
                         "variant the suite declares")
-    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--workers", type=int, default=1, help="worker processes (or Ray actors)")
+    p.add_argument("--backend", choices=("process", "ray"), default="process",
+                   help="process: a local process pool; ray: Ray actors (local Ray unless "
+                        "--ray-address)")
+    p.add_argument("--ray-address", help="a Ray cluster to connect to (e.g. 'auto')")
     p.add_argument("--video-every", type=int, default=0, metavar="K",
                    help="save an MP4 of every K-th episode (0: none)")
     p.add_argument("--out", default="results",

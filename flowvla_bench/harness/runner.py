@@ -43,6 +43,8 @@ class RunConfig:
     seed: int = 0  # episode seed = seed + trial
     max_steps: int | None = None  # None: the suite's limit
     command: str = ""
+    backend: str = "process"  # or "ray"
+    ray_address: str | None = None  # None: a local Ray (or the one already initialised)
 
     @property
     def out_file(self) -> Path:
@@ -88,22 +90,59 @@ def make_record(static: dict[str, Any], job: EpisodeJob, outcome: Outcome) -> di
 
 
 # ------------------------------------------------------------------ worker process
-def _worker_main(conn: Connection, spec: AgentSpec, threads: int) -> None:
-    """Runs in a spawned process: build the agent once, then one episode per message."""
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-        os.environ.setdefault(var, str(threads))
-    import flowvla_bench  # noqa: F401  (GL backend, env registration)
-    from flowvla_bench.envs.suites import get_suite
-    from flowvla_bench.harness.agent import build_agent
-    from flowvla_bench.harness.episode import make_env, run_episode
+class EpisodeWorker:
+    """An agent and the env of the current task: what a worker process or a Ray actor
+    holds. ``run`` never raises for an agent's fault; a ``WorkerFatal`` means the env
+    cannot be made at all (a configuration error)."""
 
+    def __init__(self, spec: AgentSpec, threads: int):
+        for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+            os.environ.setdefault(var, str(threads))
+        import flowvla_bench  # noqa: F401  (GL backend, env registration)
+        from flowvla_bench.harness.agent import build_agent
+
+        self.spec = spec
+        self.agent = build_agent(spec)
+        self.env, self.env_key = None, None
+
+    def run(self, job: EpisodeJob) -> Outcome:
+        from flowvla_bench.envs.suites import get_suite
+        from flowvla_bench.harness.episode import make_env, run_episode
+
+        suite = get_suite(job.suite)
+        key = (job.suite, job.task_index, job.variant)
+        if key != self.env_key:
+            self.close()
+            try:
+                self.env = make_env(suite, job.task_index, job.variant, self.agent.observation,
+                                    self.spec.env, job.max_steps)
+            except Exception as exc:
+                raise WorkerFatal(f"cannot make the env for {key}: "
+                                  f"{type(exc).__name__}: {exc}") from exc
+            self.env_key = key
+        outcome = run_episode(self.env, self.agent, suite, job)
+        if outcome.env_broken:
+            self.close()
+        return outcome
+
+    def close(self) -> None:
+        if self.env is not None:
+            self.env.close()
+        self.env, self.env_key = None, None
+
+
+class WorkerFatal(ValueError):
+    """A worker could not build its agent or env: a configuration error, not an episode's."""
+
+
+def _worker_main(conn: Connection, spec: AgentSpec, threads: int) -> None:
+    """Runs in a worker process: build the agent once, then one episode per message."""
     try:
-        agent = build_agent(spec)
+        worker = EpisodeWorker(spec, threads)
     except Exception as exc:
         conn.send(("fatal", f"{type(exc).__name__}: {exc}"))
         return
     conn.send(("ready", None))
-    env, env_key = None, None
     try:
         while True:
             try:
@@ -112,31 +151,17 @@ def _worker_main(conn: Connection, spec: AgentSpec, threads: int) -> None:
                 return
             if job is None:
                 return
-            suite = get_suite(job.suite)
-            key = (job.suite, job.task_index, job.variant)
-            if key != env_key:
-                if env is not None:
-                    env.close()
-                env, env_key = None, None
-                try:
-                    env = make_env(suite, job.task_index, job.variant, agent.observation,
-                                   spec.env, job.max_steps)
-                    env_key = key
-                except Exception as exc:
-                    conn.send(("fatal", f"cannot make the env for {key}: "
-                                        f"{type(exc).__name__}: {exc}"))
-                    return
-            outcome = run_episode(env, agent, suite, job)
-            if outcome.env_broken:
-                env.close()
-                env, env_key = None, None
+            try:
+                outcome = worker.run(job)
+            except WorkerFatal as exc:
+                conn.send(("fatal", str(exc)))
+                return
             try:
                 conn.send(("done", outcome))
             except (BrokenPipeError, OSError):
                 return
     finally:
-        if env is not None:
-            env.close()
+        worker.close()
 
 
 def _context() -> mp.context.BaseContext:
@@ -173,29 +198,39 @@ class Worker:
             self.process.join()
 
 
-class WorkerFatal(ValueError):
-    """A worker could not build its agent or env: a configuration error, not an episode's."""
+class RecordSink:
+    """Writes each finished episode's record and keeps the progress bar's success rate."""
+
+    def __init__(self, cfg: RunConfig, writer: RecordWriter, static: dict[str, Any],
+                 total: int, done_success: list[bool]):
+        self.writer, self.static = writer, static
+        self.records: list[dict[str, Any]] = []
+        self.successes = list(done_success)
+        self.bar = tqdm(total=total, desc=f"{cfg.spec.name} on {cfg.suite}", unit="ep")
+
+    def finish(self, job: EpisodeJob, outcome: Outcome) -> None:
+        record = make_record(self.static, job, outcome)
+        self.writer.write(record)
+        self.records.append(record)
+        self.successes.append(bool(record["success"]))
+        self.bar.set_postfix(success=f"{sum(self.successes) / len(self.successes):.1%}",
+                             n=len(self.successes), refresh=False)
+        self.bar.update(1)
+
+    def died(self, job: EpisodeJob, code: Any) -> None:
+        self.finish(job, Outcome(task=_task_name(job), failure_reason=(
+            f"worker process died (exit code {code}) on all {MAX_ATTEMPTS} attempts")))
+
+    def close(self) -> None:
+        self.bar.close()
 
 
-def run_jobs(cfg: RunConfig, jobs: list[EpisodeJob], writer: RecordWriter,
-             static: dict[str, Any], done_success: list[bool]) -> list[dict[str, Any]]:
-    """Run ``jobs`` over ``cfg.workers`` processes, writing a record per finished episode."""
+def run_jobs(cfg: RunConfig, jobs: list[EpisodeJob], sink: RecordSink) -> None:
+    """Run ``jobs`` over ``cfg.workers`` processes (the default, process-pool backend)."""
     threads = max(1, (os.cpu_count() or 1) // max(1, cfg.workers))
     n_workers = max(1, min(cfg.workers, len(jobs)))
     queue: deque[tuple[EpisodeJob, int]] = deque((j, 0) for j in jobs)
     workers = [Worker(cfg.spec, threads) for _ in range(n_workers)]
-    new_records: list[dict[str, Any]] = []
-    bar = tqdm(total=len(jobs), desc=f"{cfg.spec.name} on {cfg.suite}", unit="ep")
-    successes = list(done_success)
-
-    def finish(job: EpisodeJob, outcome: Outcome) -> None:
-        record = make_record(static, job, outcome)
-        writer.write(record)
-        new_records.append(record)
-        successes.append(bool(record["success"]))
-        bar.set_postfix(success=f"{sum(successes) / len(successes):.1%}",
-                        n=len(successes), refresh=False)
-        bar.update(1)
 
     def dispatch(w: Worker) -> None:
         if w.ready and w.job is None and queue:
@@ -231,10 +266,7 @@ def run_jobs(cfg: RunConfig, jobs: list[EpisodeJob], writer: RecordWriter,
                                            code, job)
                             queue.appendleft((job, attempt + 1))
                         else:
-                            finish(job, Outcome(
-                                task=_task_name(job), failure_reason=(
-                                    f"worker process died (exit code {code}) on all "
-                                    f"{MAX_ATTEMPTS} attempts")))
+                            sink.died(job, code)
                     workers[i] = Worker(cfg.spec, threads)
                     continue
                 kind, payload = message
@@ -244,12 +276,10 @@ def run_jobs(cfg: RunConfig, jobs: list[EpisodeJob], writer: RecordWriter,
                     w.ready = True
                 elif kind == "done":
                     job, w.job = w.job, None
-                    finish(job, payload)
+                    sink.finish(job, payload)
     finally:
-        bar.close()
         for w in workers:
             w.stop()
-    return new_records
 
 
 def _task_name(job: EpisodeJob) -> str:
@@ -279,5 +309,14 @@ def run(cfg: RunConfig) -> list[dict[str, Any]]:
     if not todo:
         return old
     with RecordWriter(cfg.out_file) as writer:
-        new = run_jobs(cfg, todo, writer, static, [bool(r["success"]) for r in old])
-    return old + new
+        sink = RecordSink(cfg, writer, static, len(todo), [bool(r["success"]) for r in old])
+        try:
+            if cfg.backend == "ray":
+                from flowvla_bench.harness.ray_backend import run_jobs_ray
+
+                run_jobs_ray(cfg, todo, sink)
+            else:
+                run_jobs(cfg, todo, sink)
+        finally:
+            sink.close()
+    return old + sink.records
