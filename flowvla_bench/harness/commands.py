@@ -67,7 +67,7 @@ def cmd_run(args) -> None:
 
 
 def cmd_table(args) -> None:
-    from flowvla_bench.harness.results import load_records
+    from flowvla_bench.harness.results import episode_key, load_records
     from flowvla_bench.harness.tables import (
         display_frame,
         success_table,
@@ -80,7 +80,12 @@ def cmd_table(args) -> None:
     if missing:
         raise ValueError(f"no such results file(s): {', '.join(missing)}")
     by = ["agent", "suite"] + [c.strip() for c in (args.by or "").split(",") if c.strip()]
-    cells, per_seed = success_table(load_records(paths), by=by, min_episodes=args.min_episodes)
+    records = load_records(paths)
+    keys = [episode_key(r) for r in records if r.get("kind", "episode") == "episode"]
+    if len(set(keys)) < len(keys):
+        print(f"warning: {len(keys) - len(set(keys))} episodes appear more than once in "
+              "these files; each copy is counted", file=sys.stderr)
+    cells, per_seed = success_table(records, by=by, min_episodes=args.min_episodes)
     if args.csv:
         to_csv_frame(cells, per_seed, by).to_csv(args.csv, index=False)
     if args.markdown:
