@@ -31,7 +31,7 @@ FINGER_HALF_WIDTH = 0.014  # m, across the finger
 FINGERTIP_BELOW_SITE = 0.012  # m, fingertip bottom below the grip site
 # The hand (palm) footprint: long along the finger axis, its bottom above the grip site.
 HAND_HALF_LENGTH, HAND_HALF_WIDTH, HAND_ABOVE_SITE = 0.10, 0.03, 0.03
-KP_POS, KP_ROT = 12.0, 2.0
+KP_POS, KP_ROT = 20.0, 2.0
 OSC_ROT_MAX = 0.5  # rad per unit action (robosuite's OSC_POSE default)
 # A phase whose error has not shrunk by STALL_PROGRESS in STALL_STEPS steps is blocked
 # (e.g. the held object already rests on its support): move on.
@@ -46,7 +46,8 @@ COMFORT_REACH = 0.55  # m from the robot base, in the horizontal plane
 KNOB_GRIP_ABOVE = 0.025  # m, grip site above a knob's origin: fingertips just clear its base
 DRAWER_OPEN = 0.15  # m a drawer is pulled out (Open reads above 0.06)
 DRAWER_STANDOFF = 0.10  # m in front of a handle, where the gripper lines up
-KNOB_ON, KNOB_OFF = 1.1, 0.0  # rad the knob is turned to (TurnOn reads above 0.5)
+KNOB_ON, KNOB_OFF = 0.9, 0.0  # rad the knob is turned to (TurnOn reads above 0.5)
+KNOB_TURN_SPEED = 0.3  # rotation action norm while turning: faster and the fingers slip
 # Skills run in this order, whatever the order of the goal facts: open and switch first,
 # then place, then close (a drawer closes over what was put inside it).
 SKILL_ORDER = {"Open": 0, "TurnOn": 0, "TurnOff": 0, "On": 1, "In": 1, "Close": 2}
@@ -68,6 +69,7 @@ class Phase:
     rot: Callable[[], np.ndarray] | None = None  # eef orientation; None: down at the skill's yaw
     holding: bool = False  # the skill's object must stay grasped: a drop ends the phase
     done: Callable[[], bool] | None = None  # ends the phase early (e.g. a joint reached its goal)
+    rot_speed: float = 1.0  # largest rotation action norm
 
 
 class Skill:
@@ -134,10 +136,11 @@ class Skill:
         return self._surface_z(xy) < z
 
     def _path_height(self, a: np.ndarray, b: np.ndarray, half_width: float = 0.05) -> float:
-        """Highest obstacle under a corridor (10 cm wide by default) from ``a`` to ``b``."""
+        """Highest obstacle under a corridor (10 cm wide by default) from ``a`` to ``b``,
+        sampled finely enough to catch a drawer's 6 mm wall."""
         u = (b - a) / max(np.linalg.norm(b - a), 1e-9)
         side = np.array([-u[1], u[0]]) * half_width
-        n = max(2, int(np.linalg.norm(b - a) / 0.02))
+        n = max(2, int(np.linalg.norm(b - a) / 0.005))
         return max(self._surface_z(a + (b - a) * k / n + w * side)
                    for k in range(n + 1) for w in (-1, 0, 1))
 
@@ -183,8 +186,9 @@ class PickPlace(Skill):
         # to the grasp, the held object's bottom on the way to the target.
         self.approach_z = max(self.grip[2] + 0.05, self._path_height(self.rise_xy, self.grip[:2])
                               + FINGERTIP_BELOW_SITE + 0.03)
-        self.travel_z = max(self.grip[2] + 0.06, self._path_height(self.grip[:2],
-                            self._target_xy()) + self.info.grasp_height + 0.03)
+        carried = max(0.05, float(self.scene.entity(self.obj).model.horizontal_radius) + 0.01)
+        self.travel_z = max(self.grip[2] + 0.06, self._path_height(
+            self.grip[:2], self._target_xy(), carried) + self.info.grasp_height + 0.03)
 
     def after(self, phase: str) -> str | None:
         if phase == "lower":
@@ -267,7 +271,7 @@ class TurnKnob(Skill):
         self.goal = goal
         d = scene.mj_data
         centre = d.xpos[self.body].copy()
-        fin_across = d.xmat[self.body].reshape(3, 3)[:, 1]  # the fin is thin along local y
+        fin_across = d.xmat[self.body].reshape(3, 3)[:, 0]  # the fin is thin along local x
         sign = float(np.sign(d.xmat[self.body].reshape(3, 3)[:, 2] @ m.jnt_axis[
             m.joint(self.joint).id] or 1.0))  # world-up rotation turns the knob positively
         self.turn = sign * (goal - self.angle())
@@ -287,7 +291,7 @@ class TurnKnob(Skill):
             Phase("descend", lambda: self.grip, OPEN, tol=0.004, ends_on_stall=True),
             Phase("close", lambda: self.grip, CLOSE, tol=1.0, min_steps=10, max_steps=10),
             Phase("turn", lambda: self.grip, CLOSE, tol=1.0, rot=lambda: self.down(
-                self.yaw + self.turn), done=reached, max_steps=60),
+                self.yaw + self.turn), done=reached, max_steps=60, rot_speed=KNOB_TURN_SPEED),
             Phase("release", lambda: self.grip, OPEN, tol=1.0, min_steps=8, max_steps=8,
                   rot=lambda: self.down(self.yaw + self.turn)),
             Phase("retreat", lambda: self.grip + [0, 0, 0.08], OPEN, tol=0.02, max_steps=30,
@@ -337,16 +341,16 @@ class Drawer(Skill):
                           ends_on_stall=True, rot=fwd, done=lambda: self.qpos() < 0.002,
                           max_steps=60)]
         self.phases = [
-            Phase("rise", lambda: np.array([*start[:2], self.travel_z]), grip, tol=0.02,
+            Phase("rise", lambda: np.array([*start[:2], self.travel_z]), grip, tol=0.05,
                   align=False),
             Phase("swing", lambda: np.array([*pre()[:2], self.travel_z]), grip, tol=0.02,
                   rot=fwd),
             Phase("lower", pre, grip, tol=0.006, rot=fwd),
             *work,
-            Phase("back", lambda: np.array([*pre()[:2], self.handle()[2]]), OPEN, tol=0.02,
+            Phase("back", lambda: np.array([*pre()[:2], self.handle()[2]]), OPEN, tol=0.03,
                   rot=fwd, max_steps=30),
-            Phase("lift", lambda: np.array([*pre()[:2], self.travel_z]), OPEN, tol=0.03,
-                  align=False, max_steps=40),
+            Phase("lift", lambda: np.array([*pre()[:2], self.handle()[2] + 0.08]), OPEN,
+                  tol=0.03, max_steps=40),  # back to pointing down, at the first yaw
         ]
 
     def handle(self) -> np.ndarray:
@@ -419,7 +423,8 @@ class ScriptedExpert:
             speed = min(speed, CONTACT_SPEED)
         action[:3] = move * min(1.0, speed / max(np.linalg.norm(move), 1e-9))
         rot_error = self._rot_error(phase.rot() if phase.rot else skill.down(skill.yaw))
-        action[3:6] = np.clip(KP_ROT * rot_error / OSC_ROT_MAX, -1, 1)
+        turn = np.clip(KP_ROT * rot_error / OSC_ROT_MAX, -1, 1)
+        action[3:6] = turn * min(1.0, phase.rot_speed / max(np.linalg.norm(turn), 1e-9))
         action[6] = phase.gripper
         self._steps += 1
         error = float(np.linalg.norm(target - eef))

@@ -13,8 +13,8 @@
         <body name="knob" pos="0.07 0.07 0.015">
           <joint name="knob" type="hinge" axis="0 0 1" range="0 1.57" damping="0.05" frictionloss="0.02" limited="true"/>
           <geom group="0" name="knob" type="cylinder" pos="0 0 0.006" size="0.018 0.006" rgba="0.85 0.85 0.85 1" condim="4" friction="1 0.005 0.0001" density="800"/>
-          <geom group="0" name="knob_fin" type="box" pos="0 0 0.02" size="0.016 0.004 0.008" rgba="0.85 0.85 0.85 1" condim="4" friction="1.5 0.01 0.0005" density="800"/>
-          <geom group="0" name="knob_mark" type="box" pos="0.013 0 0.0285" size="0.003 0.0042 0.0005" rgba="0.8 0.1 0.1 1" condim="4" friction="1 0.005 0.0001" density="800"/>
+          <geom group="0" name="knob_fin" type="box" pos="0 0 0.024" size="0.004 0.02 0.012" rgba="0.85 0.85 0.85 1" condim="4" friction="1.5 0.01 0.0005" density="800"/>
+          <geom group="0" name="knob_mark" type="box" pos="0 0.016 0.0365" size="0.0042 0.003 0.0005" rgba="0.8 0.1 0.1 1" condim="4" friction="1 0.005 0.0001" density="800"/>
         </body>
       </body>
       <site rgba="0 0 0 0" size="0.005" pos="0 0 -0.015" name="bottom_site"/>

@@ -52,19 +52,17 @@ def cookie_box(name: str) -> MujocoObject:
 
 
 def wine_bottle(name: str) -> MujocoObject:
-    """A dark green wine bottle, 20 cm tall, with a long neck the gripper closes on (a grasp
+    """A dark green wine bottle, 17 cm tall, with a long neck the gripper closes on (a grasp
     lower down would put the palm on the shoulder) and a red foil cap."""
     green, label, foil = (0.08, 0.25, 0.12, 1), (0.92, 0.88, 0.75, 1), (0.6, 0.08, 0.1, 1)
-    half_h = 0.1
+    half_h = 0.085
     geoms = [
-        dict(type="cylinder", size=(0.03, 0.065), pos=(0, 0, -half_h + 0.065), rgba=green,
-             name="body"),
-        dict(type="cylinder", size=(0.0305, 0.025), pos=(0, 0, -half_h + 0.07), rgba=label,
+        dict(type="cylinder", size=(0.03, 0.055), pos=(0, 0, -0.03), rgba=green, name="body"),
+        dict(type="cylinder", size=(0.0305, 0.02), pos=(0, 0, -0.025), rgba=label,
              name="label"),
-        dict(type="cylinder", size=(0.02, 0.0075), pos=(0, 0, -half_h + 0.1375), rgba=green,
+        dict(type="cylinder", size=(0.02, 0.0075), pos=(0, 0, 0.0325), rgba=green,
              name="shoulder"),
-        dict(type="cylinder", size=(0.012, 0.025), pos=(0, 0, -half_h + 0.17), rgba=green,
-             name="neck"),
+        dict(type="cylinder", size=(0.012, 0.0225), pos=(0, 0, 0.0625), rgba=green, name="neck"),
         dict(type="cylinder", size=(0.0125, 0.005), pos=(0, 0, half_h - 0.005), rgba=foil,
              name="cap"),
     ]
@@ -77,6 +75,6 @@ CATEGORIES = {
     "plate": ObjectInfo(plate, grasp="rim", grasp_offset=0.084, grasp_height=0.01),
     "ramekin": ObjectInfo(ramekin, grasp="rim", grasp_offset=0.041, grasp_height=0.035),
     "cookie_box": ObjectInfo(cookie_box, grasp="body", grasp_height=0.035),
-    "wine_bottle": ObjectInfo(wine_bottle, grasp="body", grasp_height=0.178),
+    "wine_bottle": ObjectInfo(wine_bottle, grasp="body", grasp_height=0.15),
 }
 ALIASES = {"cookies": "cookie_box", "glazed_rim_porcelain_ramekin": "ramekin"}
