@@ -109,8 +109,8 @@ def test_unknown_task_lists_valid_ones(env):
         env.reset(options={"task": 10})
     with pytest.raises(ValueError, match="init_state"):
         env.reset(options={"init_state": 50})
-    with pytest.raises(ValueError, match="valid: task, init_state"):
-        env.reset(options={"variant": "x"})
+    with pytest.raises(ValueError, match="valid: task, init_state, variant"):
+        env.reset(options={"colour": "x"})
 
 
 def test_unknown_suite_and_obs_mode():

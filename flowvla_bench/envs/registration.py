@@ -11,6 +11,8 @@ from flowvla_bench.envs.suites import SUITES
 from flowvla_bench.envs.variants import FACTORS, id_suffix
 
 ENTRY_POINT = "flowvla_bench.envs.task_env:TaskSuiteEnv"
+FROM_BDDL_ENTRY_POINT = "flowvla_bench.envs.task_env:from_bddl"
+FROM_BDDL_STEPS = 600  # override with gym.make(..., max_episode_steps=N)
 METAWORLD_ENTRY_POINT = "flowvla_bench.envs.metaworld_env:MetaWorldEnv"
 
 
@@ -62,4 +64,6 @@ def register_envs() -> list[str]:
                 for env_id, kwargs in entries]
     register_variant_envs()
     register_metaworld_envs()
+    # needs gym.make("FlowVLA/FromBDDL-v0", bddl_file=PATH), so it is not in the returned ids
+    _register("FlowVLA/FromBDDL-v0", FROM_BDDL_ENTRY_POINT, {}, FROM_BDDL_STEPS)
     return ids

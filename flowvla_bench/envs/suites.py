@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+import os
 import re
 from dataclasses import dataclass
 from functools import cached_property
@@ -28,9 +30,14 @@ class Suite:
     # means the source object is on the target and touches only the target or the robot.
     success_at_final_step: bool = False
     contact_exempt: tuple[str, ...] = ()  # source categories exempt from that contact rule
+    # A suite of loose BDDL files (e.g. LIBERO's own) instead of a folder under tasks/; their
+    # fixed initial states are generated on first use and cached (``bddl_file_suite``).
+    files: tuple[str, ...] = ()
 
     @cached_property
     def task_files(self) -> list[Path]:
+        if self.files:
+            return [Path(f) for f in self.files]
         return sorted((tasks_root() / self.name).glob("*.bddl"))
 
     @cached_property
@@ -52,6 +59,10 @@ class Suite:
         raise ValueError(f"unknown task {task!r} in suite {self.name}; valid tasks:\n  {valid}")
 
     def init_states_file(self, index: int) -> Path:
+        if self.files:  # never write beside a user's file: a cache keyed by the file's text
+            text = self.task_files[index].read_bytes()
+            digest = hashlib.sha1(text).hexdigest()[:16]
+            return cache_dir() / "init_states" / f"{self.task_files[index].stem}-{digest}.npz"
         return self.task_files[index].with_suffix(".init.npz")
 
 
@@ -75,6 +86,21 @@ SUITES: dict[str, Suite] = {
               ("simpler_eggplant_in_basket", "SimplerEggplantInBasket", 320, ()))),
     )
 }
+
+
+def cache_dir() -> Path:
+    """Where generated files for loose BDDL tasks go (``$FLOWVLA_CACHE``, else ~/.cache)."""
+    return Path(os.environ.get("FLOWVLA_CACHE", Path.home() / ".cache" / "flowvla-bench"))
+
+
+def bddl_file_suite(path: str | os.PathLike, max_episode_steps: int = 600,
+                    init_states: int = INIT_STATES_PER_TASK) -> Suite:
+    """A one-task suite over any BDDL file, e.g. one of LIBERO's published tasks."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"bddl_file {str(path)!r} does not exist; expected a .bddl task file")
+    return Suite(f"bddl:{path.stem}", "FromBDDL", max_episode_steps,
+                 init_states_per_task=init_states, files=(str(path.resolve()),))
 
 
 def get_suite(name: str) -> Suite:

@@ -12,10 +12,14 @@ from gymnasium import spaces
 from scipy.spatial.transform import Rotation
 
 from flowvla_bench.envs import variants
-from flowvla_bench.envs.suites import Suite, get_suite
+from flowvla_bench.envs.suites import INIT_STATES_PER_TASK, Suite, bddl_file_suite, get_suite
 from flowvla_bench.sim.bddl import load_bddl
 from flowvla_bench.sim.episode_metrics import EpisodeMetrics
-from flowvla_bench.sim.init_states import load_init_states
+from flowvla_bench.sim.init_states import (
+    generate_init_states,
+    load_init_states,
+    save_init_states,
+)
 from flowvla_bench.sim.rendering import SceneRenderer
 from flowvla_bench.sim.scene import CAMERAS, BDDLScene
 
@@ -51,14 +55,14 @@ class TaskSuiteEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
-    def __init__(self, suite: str = "libero_spatial", task: int | str | None = None,
+    def __init__(self, suite: str | Suite = "libero_spatial", task: int | str | None = None,
                  camera_size: int = 128, obs_mode: str = "rgb", robot_mesh: str = "lowpoly",
                  render_mode: str | None = None, variant: str | dict | None = None):
         if obs_mode not in ("rgb", "proprio"):
             raise ValueError(f"obs_mode must be 'rgb' or 'proprio', got {obs_mode!r}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.suite: Suite = get_suite(suite)
+        self.suite: Suite = suite if isinstance(suite, Suite) else get_suite(suite)
         self.fixed_task = None if task is None else self.suite.task_index(task)
         self.camera_size, self.obs_mode, self.robot_mesh = camera_size, obs_mode, robot_mesh
         self.render_mode = render_mode
@@ -90,6 +94,8 @@ class TaskSuiteEnv(gym.Env):
             return
         self._close_scene()
         task = load_bddl(self.suite.task_files[index])
+        if self.suite.files and not self.suite.init_states_file(index).exists():
+            self._generate_init_states(task, index)
         if distractors is not None and index not in self._base_states:
             base = BDDLScene(task)  # the fixed states belong to the scene without distractors
             try:
@@ -113,6 +119,19 @@ class TaskSuiteEnv(gym.Env):
         self.metrics = EpisodeMetrics(self.scene, self.suite.success_at_final_step,
                                       self.suite.contact_exempt)
         self.task_index = index
+
+    def _generate_init_states(self, task, index: int) -> None:
+        """Fixed initial states for a loose BDDL file, made once and cached."""
+        path = self.suite.init_states_file(index)
+        logger.info("generating %d initial states for %s into %s",
+                    self.suite.init_states_per_task, task.path, path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        scene = BDDLScene(task)
+        try:
+            states, _ = generate_init_states(scene, self.suite.init_states_per_task, seed=0)
+            save_init_states(path, states, scene, seed=0)
+        finally:
+            scene.close()
 
     def _render(self, camera: str) -> np.ndarray:
         # The GL context is made on first use, not in __init__: a process that forks
@@ -235,3 +254,11 @@ class TaskSuiteEnv(gym.Env):
             if now > before:
                 return f"MuJoCo warning {w.name}"
         return None
+
+
+def from_bddl(bddl_file: str, init_states: int = INIT_STATES_PER_TASK,
+              max_episode_steps: int = 600, **kwargs) -> TaskSuiteEnv:
+    """``FlowVLA/FromBDDL-v0``: an env over any BDDL file (LIBERO's own included), built from
+    our stand-in objects; its fixed initial states are generated on first use and cached."""
+    return TaskSuiteEnv(bddl_file_suite(bddl_file, max_episode_steps, init_states), task=0,
+                        **kwargs)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import os
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 logger = logging.getLogger(__name__)
 
@@ -275,9 +275,41 @@ class _Parser:
                         self.path, self.text)
 
 
+# LIBERO names each scene's table after its room; the engine has one table, ``main_table``.
+TABLE = "main_table"
+TABLE_CATEGORIES = {"table", "main_table", "kitchen_table", "living_room_table", "study_table",
+                    "coffee_table", "floor"}
+
+
+def canonical_table(spec: TaskSpec) -> TaskSpec:
+    """Rename a LIBERO room table (``kitchen_table - kitchen_table``) to ``main_table - table``,
+    with its regions and every fact that names them."""
+    tables = [n for n, c in spec.fixtures.items() if c in TABLE_CATEGORIES]
+    if tables == [TABLE] and spec.fixtures[TABLE] == "table" or not tables:
+        return spec
+    if len(tables) > 1:
+        raise BDDLError(f"expected one table fixture, got {', '.join(tables)}", spec.path)
+    old = tables[0]
+
+    def rename(name: str) -> str:
+        if name == old:
+            return TABLE
+        return TABLE + name[len(old):] if name.startswith(old + "_") else name
+
+    regions = {}
+    for reg in spec.regions.values():
+        reg = Region(reg.name, rename(reg.target), reg.ranges, reg.yaw_rotation)
+        regions[reg.full_name] = reg
+    facts = [tuple(Fact(f.predicate, tuple(map(rename, f.args)), f.line) for f in fs)
+             for fs in (spec.init, spec.goal)]
+    fixtures = {rename(n): ("table" if n == old else c) for n, c in spec.fixtures.items()}
+    return replace(spec, regions=regions, fixtures=fixtures, init=facts[0], goal=facts[1],
+                   obj_of_interest=tuple(map(rename, spec.obj_of_interest)))
+
+
 def parse_bddl(text: str, path: str | None = None) -> TaskSpec:
     """Parse BDDL source text; raises BDDLError with 'FILE:LINE:' on malformed input."""
-    return _Parser(text, path).parse()
+    return canonical_table(_Parser(text, path).parse())
 
 
 def load_bddl(path: str | os.PathLike) -> TaskSpec:

@@ -18,10 +18,9 @@ from robosuite.models.tasks import ManipulationTask
 from robosuite.utils.mjcf_utils import array_to_string
 from robosuite.utils.placement_samplers import UniformRandomSampler
 
-from flowvla_bench.sim.bddl import TaskSpec
+from flowvla_bench.sim.bddl import TABLE, TaskSpec
 from flowvla_bench.sim.objects import ObjectInfo, object_info
 
-TABLE = "main_table"
 TABLE_SIZE = (1.0, 1.2, 0.05)
 TABLE_TOP = np.array((0.0, 0.0, 0.8))
 CAMERAS = {"agentview": "agentview", "eye_in_hand": "robot0_eye_in_hand"}
