@@ -157,6 +157,7 @@ class PickPlace(Skill):
         ent = scene.entity(obj)
         self.info, self.half_h = ent.info, -float(ent.model.bottom_offset[2])
         self.tried: list[float] = []  # grasp directions already tried
+        self.spot: np.ndarray | None = None  # where in a target region, chosen once
         self._plan()
         self.phases = [
             Phase("rise", lambda: np.array([*self.rise_xy, self.approach_z]), OPEN, tol=0.02,
@@ -248,8 +249,31 @@ class PickPlace(Skill):
     def _target_xy(self) -> np.ndarray:
         if self.target in self.scene.entities:
             return self.scene.body_pos(self.target)[:2]
-        return self.scene.region(self.target).pos[:2]
+        frame = self.scene.region(self.target)
+        if self.spot is None:
+            self.spot = self._free_spot(frame)
+        return (frame.pos + frame.rot @ np.array([*self.spot, 0.0]))[:2]
 
+    def _free_spot(self, frame) -> np.ndarray:
+        """Where in the region (its local xy) the held object's body is clear, nearest where
+        it is picked from: a second item goes beside the first, not on it."""
+        model = self.scene.entity(self.obj).model
+        radius = float(min(model.total_size[:2]) if hasattr(model, "total_size")
+                       else model.horizontal_radius) + 0.008
+        room = np.maximum(frame.half - 0.5 * radius, 0.0)
+        grid = [np.array([x, y]) for x in np.linspace(-room[0], room[0], 7)
+                for y in np.linspace(-room[1], room[1], 7)]
+        ring = [radius * np.array([np.cos(a), np.sin(a)]) for a in np.linspace(0, 2 * np.pi, 12,
+                                                                                endpoint=False)]
+        floor = frame.pos[2] + 0.01
+
+        def clear(p: np.ndarray) -> bool:
+            return all(self._surface_z((frame.pos + frame.rot @ np.array([*(p + q), 0.0]))[:2])
+                       < floor for q in [np.zeros(2), *ring])
+
+        start = frame.rot.T @ (self.scene.body_pos(self.obj) - frame.pos)
+        free = [p for p in grid if clear(p)]
+        return min(free, key=lambda p: np.linalg.norm(p - start[:2])) if free else np.zeros(2)
 
     def _place_target(self, above: bool) -> np.ndarray:
         """Where the eef must be for the held object to sit on the target; the grip offset

@@ -11,10 +11,10 @@ category names for our stand-ins); a new family is one module added to ``FAMILIE
 
 from __future__ import annotations
 
-from flowvla_bench.sim.objects import fixtures, groceries, kitchen, simpler
+from flowvla_bench.sim.objects import fixtures, groceries, household, kitchen, simpler
 from flowvla_bench.sim.objects.primitives import ObjectInfo
 
-FAMILIES = (kitchen, fixtures, simpler, groceries)
+FAMILIES = (kitchen, fixtures, simpler, groceries, household)
 CATEGORIES: dict[str, ObjectInfo] = {k: v for f in FAMILIES for k, v in f.CATEGORIES.items()}
 ALIASES: dict[str, str] = {k: v for f in FAMILIES for k, v in f.ALIASES.items()}
 

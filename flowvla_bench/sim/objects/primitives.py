@@ -8,6 +8,7 @@ from importlib import resources
 
 import numpy as np
 from robosuite.models.objects import CompositeObject, MujocoObject, MujocoXMLObject
+from scipy.spatial.transform import Rotation
 
 ASSETS = resources.files("flowvla_bench.sim") / "assets"
 
@@ -92,3 +93,72 @@ def xml_fixture(category: str) -> Callable[[str], MujocoObject]:
         return MujocoXMLObject(fname, name=name, joints=None, obj_type="all",
                                duplicate_collision_geoms=True)
     return build
+
+
+def half_extents(g: dict) -> np.ndarray:
+    """Axis-aligned half extents of a geom about its own centre."""
+    if g["type"] == "cylinder":  # always upright here
+        r, h = g["size"]
+        return np.array([r, r, h])
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    corners = corners * np.asarray(g["size"])
+    if g.get("quat") is not None:
+        w, x, y, z = g["quat"]
+        corners = Rotation.from_quat([x, y, z, w]).apply(corners)
+    return np.abs(corners).max(axis=0)
+
+
+def stacked(name: str, geoms: list[dict], density: float, round_: bool,
+             sites: list[dict] | None = None) -> MujocoObject:
+    """A free-jointed composite from geoms whose ``pos`` is measured from the bottom centre.
+
+    The geoms are shifted so the body frame is the bounding box centre; ``sites`` (also
+    from the bottom centre) shift with them.
+    """
+    lo = np.min([np.asarray(g["pos"]) - half_extents(g) for g in geoms], axis=0)
+    hi = np.max([np.asarray(g["pos"]) + half_extents(g) for g in geoms], axis=0)
+    half = np.maximum(np.abs(lo), np.abs(hi))
+    half[2] = (hi[2] - lo[2]) / 2
+    shift = np.array([0.0, 0.0, lo[2] + half[2]])
+    site_specs = []
+    for s in sites or []:
+        spec = dict(s)
+        spec["pos"] = " ".join(f"{v:.6g}" for v in np.asarray(s["pos"]) - shift)
+        spec["size"] = " ".join(f"{v:.6g}" for v in s["size"])
+        site_specs.append(spec)
+    obj = RoundCompositeObject(
+        name=name,
+        total_size=tuple(half),
+        geom_types=[g["type"] for g in geoms],
+        geom_sizes=[g["size"] for g in geoms],
+        geom_locations=[tuple(np.asarray(g["pos"]) - shift) for g in geoms],
+        geom_quats=[g.get("quat") for g in geoms],
+        geom_names=[g["name"] for g in geoms],
+        geom_rgbas=[g["rgba"] for g in geoms],
+        geom_frictions=[GRIP_FRICTION] * len(geoms),
+        geom_condims=[4] * len(geoms),
+        density=density,
+        solref=(0.01, 1.0),
+        solimp=(0.95, 0.99, 0.001),
+        locations_relative_to_center=True,
+        sites=site_specs,
+    )
+    obj.round = round_
+    return obj
+
+
+def cyl(name: str, r: float, z0: float, h: float, rgba) -> dict:
+    """An upright cylinder from height ``z0`` to ``z0 + h`` above the bottom."""
+    return dict(type="cylinder", size=(r, h / 2), pos=(0, 0, z0 + h / 2), rgba=rgba, name=name)
+
+
+def box(name: str, half, z0: float, rgba, xy=(0.0, 0.0), quat=None) -> dict:
+    """A box whose bottom is at height ``z0`` (for an unrotated box)."""
+    g = dict(type="box", size=tuple(half), pos=(xy[0], xy[1], z0 + half[2]), rgba=rgba,
+             name=name)
+    if quat is not None:
+        g["quat"] = quat
+    return g
+
+
+# ----------------------------------------------------------------------- cans and jars
