@@ -75,8 +75,8 @@ SUITES: dict[str, Suite] = {
         Suite("libero_long", "LiberoLong", 520),
         # SimplerEnv's WidowX tasks, 24 grid episodes each. SimplerEnv gives 60 steps at 5 Hz
         # (12 s; the eggplant 120, 24 s). Ours are at 20 Hz: 240 steps is the same 12 s, and
-        # the eggplant gets 320 (16 s). The scripted expert's pick-and-place ends (retreat
-        # done) after 118 to 185 steps, so the first 120/160 would cut most off.
+        # the eggplant gets 320 (16 s). The scripted expert (git d90df43) is done, retreat
+        # included, by step 146 at the latest, so 120/160 would leave it no margin.
         *(Suite(name, stem, steps, init_states_per_task=24, episode_grid=True,
                 success_at_final_step=True, contact_exempt=exempt)
           for name, stem, steps, exempt in (
