@@ -46,6 +46,7 @@ COMFORT_REACH = 0.55  # m from the robot base, in the horizontal plane
 KNOB_GRIP_ABOVE = 0.025  # m, grip site above a knob's origin: fingertips just clear its base
 DRAWER_OPEN = 0.15  # m a drawer is pulled out (Open reads above 0.06)
 DRAWER_STANDOFF = 0.10  # m in front of a handle, where the gripper lines up
+DRAWER_SWING_Z = 1.1  # m, lowest height at which the gripper turns to point at a cabinet
 KNOB_ON, KNOB_OFF = 0.9, 0.0  # rad the knob is turned to (TurnOn reads above 0.5)
 KNOB_TURN_SPEED = 0.3  # rotation action norm while turning: faster and the fingers slip
 # Skills run in this order, whatever the order of the goal facts: open and switch first,
@@ -223,20 +224,32 @@ class PickPlace(Skill):
         tip_z = centre[2] - self.half_h + self.info.grasp_height - FINGERTIP_BELOW_SITE
         angles = [a for a in angles if not any(abs(np.angle(np.exp(1j * (a - b)))) < 0.1
                                                 for b in self.tried)] or angles
-        for a in angles:
+        # the hand must also clear what surrounds the target when the object is set down
+        # there (a drawer's handles above it, a basket's walls)
+        place_xy = self._target_xy()
+        place_hand_z = self._support_top() + self.info.grasp_height + HAND_ABOVE_SITE
+
+        def hand(at: np.ndarray, a: float) -> list[np.ndarray]:
+            u = np.array([np.cos(a), np.sin(a)])
+            t = np.array([-u[1], u[0]])
+            return [at + r * u + s * HAND_HALF_LENGTH * u + w * HAND_HALF_WIDTH * t
+                    for s in (-1, -0.5, 0.5, 1) for w in (-1, 1)]
+
+        def pick_free(a: float) -> bool:
             u = np.array([np.cos(a), np.sin(a)])
             t = np.array([-u[1], u[0]])
             grip = centre[:2] + r * u
             fingers = [grip + (FINGER_HALF_OPEN + d) * u + w * FINGER_HALF_WIDTH * t
                        for d in (-0.005, 0.008, 0.02) for w in (-1, 0, 1)]
-            hand = [grip + s * HAND_HALF_LENGTH * u + w * HAND_HALF_WIDTH * t
-                    for s in (-1, -0.5, 0.5, 1) for w in (-1, 1)]
-            if all(self._free_above(p, tip_z) for p in fingers) and all(
-                    self._free_above(p, tip_z + FINGERTIP_BELOW_SITE + HAND_ABOVE_SITE)
-                    for p in hand):
-                self.tried.append(a)
-                return self._gripper_yaw(a, centre), centre[:2] + r * u
-        a = angles[0]
+            return all(self._free_above(p, tip_z) for p in fingers) and all(
+                self._free_above(p, tip_z + FINGERTIP_BELOW_SITE + HAND_ABOVE_SITE)
+                for p in hand(centre[:2], a))
+
+        def place_free(a: float) -> bool:
+            return all(self._free_above(p, place_hand_z) for p in hand(place_xy, a))
+
+        free = [a for a in angles if pick_free(a)]
+        a = next((a for a in free if place_free(a)), free[0] if free else angles[0])
         self.tried.append(a)
         return self._gripper_yaw(a, centre), centre[:2] + r * np.array([np.cos(a), np.sin(a)])
 
@@ -260,16 +273,19 @@ class PickPlace(Skill):
         model = self.scene.entity(self.obj).model
         radius = float(min(model.total_size[:2]) if hasattr(model, "total_size")
                        else model.horizontal_radius) + 0.008
-        room = np.maximum(frame.half - 0.5 * radius, 0.0)
-        grid = [np.array([x, y]) for x in np.linspace(-room[0], room[0], 7)
-                for y in np.linspace(-room[1], room[1], 7)]
-        ring = [radius * np.array([np.cos(a), np.sin(a)]) for a in np.linspace(0, 2 * np.pi, 12,
-                                                                                endpoint=False)]
+        grid = [np.array([x, y]) for x in np.linspace(-frame.half[0], frame.half[0], 5)
+                for y in np.linspace(-frame.half[1], frame.half[1], 5)]
+        # the whole disc, in 4 mm steps along 8 spokes: a drawer's 6 mm wall must not slip
+        # between samples
+        steps = np.linspace(0.0, radius, max(2, int(np.ceil(radius / 0.004)) + 1))
+        disc = [d * np.array([np.cos(a), np.sin(a)]) for a in np.linspace(0, 2 * np.pi, 8,
+                                                                          endpoint=False)
+                for d in steps]
         floor = frame.pos[2] + 0.01
 
         def clear(p: np.ndarray) -> bool:
             return all(self._surface_z((frame.pos + frame.rot @ np.array([*(p + q), 0.0]))[:2])
-                       < floor for q in [np.zeros(2), *ring])
+                       < floor for q in disc)
 
         start = frame.rot.T @ (self.scene.body_pos(self.obj) - frame.pos)
         free = [p for p in grid if clear(p)]
@@ -337,15 +353,21 @@ class Drawer(Skill):
         self.site = scene.mj_model.site(f"{owner}_{scene.entity(owner).info.handles[joint]}").id
         front = scene.body_mat(owner)[:, 0]  # fixtures face local +x
         self.n = np.array([front[0], front[1], 0.0]) / np.linalg.norm(front[:2])
-        self.yaw = self.current_yaw()
         self.rot_fwd = self._pointing(-self.n)
+        # turn first while still pointing down, so that the swing to point at the cabinet
+        # is a plain pitch about the finger axis (a compound turn makes the arm flail)
+        across = self.rot_fwd[:, 0]
+        self.yaw = float(np.arctan2(-across[0], across[1]))
         handle = self.handle()
         start = self.eef()
-        self.travel_z = max(start[2], handle[2] + 0.1,
+        # the swing to point at the cabinet happens high: the wrist ends up behind the hand
+        self.travel_z = max(start[2], handle[2] + 0.1, DRAWER_SWING_Z,
                             self._path_height(start[:2], (handle + DRAWER_STANDOFF * self.n)[:2])
                             + 0.08)
         fwd = lambda: self.rot_fwd  # noqa: E731
-        pre = lambda: self.handle() + DRAWER_STANDOFF * self.n  # noqa: E731
+        # closing pushes a drawer that sticks out towards the robot: stand off less
+        standoff = DRAWER_STANDOFF if open_it else DRAWER_STANDOFF / 2
+        pre = lambda: self.handle() + standoff * self.n  # noqa: E731
         if open_it:
             grip = OPEN
             work = [
@@ -365,8 +387,7 @@ class Drawer(Skill):
                           ends_on_stall=True, rot=fwd, done=lambda: self.qpos() < 0.002,
                           max_steps=60)]
         self.phases = [
-            Phase("rise", lambda: np.array([*start[:2], self.travel_z]), grip, tol=0.05,
-                  align=False),
+            Phase("rise", lambda: np.array([*start[:2], self.travel_z]), grip, tol=0.05),
             Phase("swing", lambda: np.array([*pre()[:2], self.travel_z]), grip, tol=0.02,
                   rot=fwd),
             Phase("lower", pre, grip, tol=0.006, rot=fwd),
