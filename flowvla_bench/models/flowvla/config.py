@@ -91,8 +91,8 @@ class FlowVLAConfig:
 # so mini stage 1 (3 keyframes x 64 codes + flows, ~360 tokens) at batch 8 is ~0.5 s a step.
 SIZES: dict[str, FlowVLAConfig] = {
     "tiny": FlowVLAConfig(d_model=64, n_layers=2, n_heads=2, d_ff=172, max_positions=512,
-                          keyframes_per_sample=2, history=1, warmup_steps=10, steps=60,
-                          batch_size=8, lr=1e-3),
+                          keyframes_per_sample=2, history=1, warmup_steps=5, steps=60,
+                          batch_size=8, lr=3e-3),
     "mini": FlowVLAConfig(d_model=256, n_layers=4, n_heads=4, d_ff=688, max_positions=1024,
                           keyframes_per_sample=3, history=2, warmup_steps=50, steps=1500,
                           batch_size=8, lr=5e-4),

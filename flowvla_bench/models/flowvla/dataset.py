@@ -1,0 +1,177 @@
+"""Tokenised FlowVLA samples from LIBERO-layout HDF5 demos.
+
+Each demo's keyframe images and flow maps are VQ-encoded once, and its action chunks
+FAST-encoded once; the codes are cached (safetensors) beside the data, keyed by the data
+file's and tokenizers' hashes. Samples are then cut from the episodes and built with
+``sequence.py``:
+
+- stage 1: every window of ``keyframes_per_sample`` consecutive keyframes (and the flows
+  between them);
+- stage 2: for every keyframe ``t`` whose chunk ``actions[kf[t] : kf[t] + chunk]`` is
+  complete, the ``history`` keyframes ending at ``t`` (fewer at the episode start), each
+  followed by its chunk's FAST tokens.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.numpy import load_file, save_file
+from tqdm import tqdm
+
+from flowvla_bench.data.layout import (
+    DatasetError,
+    demo_names,
+    open_dataset,
+    read,
+)
+from flowvla_bench.harness.agent import checkpoint_hash
+from flowvla_bench.models.flowvla import sequence as S
+from flowvla_bench.models.flowvla.config import FlowVLAConfig
+from flowvla_bench.models.flowvla.vocab import Vocabulary
+
+logger = logging.getLogger(__name__)
+PROPRIO_KEYS = ("ee_pos", "ee_ori", "gripper_states")  # the env's proprio vector, in order
+CACHE_DIR = ".flowvla_tokens"
+
+
+@dataclass
+class Episode:
+    instruction: str
+    frames: np.ndarray  # (K, n) VQ codes of the main camera at the keyframes
+    flows: np.ndarray  # (K - 1, n) VQ codes of the flow maps between consecutive keyframes
+    wrist: np.ndarray  # (K, n) codes of the eye-in-hand camera, or (0,) when not tokenised
+    proprio: np.ndarray  # (K, 8) proprio at the keyframes
+    actions: list[list[int]]  # FAST ids of the chunk at keyframe t (complete chunks only)
+
+
+def data_files(path: str | Path) -> list[Path]:
+    """The ``*.hdf5`` files of a suite folder (or one file)."""
+    path = Path(path)
+    files = [path] if path.is_file() else sorted(path.glob("*.hdf5"))
+    if not files:
+        raise DatasetError(f"{path}: no .hdf5 demo files (collect them with flowvla-bench "
+                           "collect --suite ... --out data/ and add flow with flowvla-bench "
+                           "flow data/<suite>)")
+    return files
+
+
+def data_hash(files: list[Path]) -> str:
+    h = hashlib.sha256()
+    for f in files:
+        h.update(f.name.encode() + checkpoint_hash(f).encode())
+    return h.hexdigest()[:16]
+
+
+def _encode_demo(f, name: str, vq, fast, camera: str, wrist: bool) -> dict[str, np.ndarray]:
+    base = f"data/{name}"
+    kf = read(f, f"{base}/obs/keyframe_index")
+    pairs = read(f, f"{base}/flow/pair_index")
+    if not np.array_equal(pairs, np.stack([kf[:-1], kf[1:]], 1)):
+        raise DatasetError(f"{f.filename}: '{base}/flow/pair_index' is not the consecutive "
+                           "keyframe pairs; recompute it with flowvla-bench flow")
+    out = {"frames": vq.encode(read(f, f"{base}/obs/{camera}_rgb")).numpy(),
+           "flows": vq.encode(read(f, f"{base}/flow_rgb/{camera}")).numpy(),
+           "wrist": (vq.encode(read(f, f"{base}/obs/eye_in_hand_rgb")).numpy() if wrist
+                     else np.zeros(0, np.int64)),
+           "proprio": np.concatenate([read(f, f"{base}/obs/{k}")[kf] for k in PROPRIO_KEYS],
+                                     1)}
+    tokens, lengths = [], []
+    if fast is not None:
+        actions = read(f, f"{base}/actions")
+        starts = [int(s) for s in kf if s + fast.chunk <= len(actions)]
+        if starts:
+            ids = fast.encode(np.stack([actions[s:s + fast.chunk] for s in starts]))
+            tokens, lengths = [i for chunk in ids for i in chunk], [len(c) for c in ids]
+    out["action_tokens"] = np.asarray(tokens, np.int64)
+    out["action_lengths"] = np.asarray(lengths, np.int64)
+    return out
+
+
+def load_episodes(files: list[Path], vq, fast, camera: str = "agentview", wrist: bool = False,
+                  data_fraction: float = 1.0, tokenizer_key: str | None = None
+                  ) -> list[Episode]:
+    """Tokenised episodes: the first ``ceil(data_fraction * n)`` demos of every file.
+
+    ``tokenizer_key`` (the VQ and FAST directories' hashes) enables the code cache;
+    ``fast=None`` reads no actions (stage 1 trains on videos without actions)."""
+    if not 0 < data_fraction <= 1:
+        raise ValueError(f"data_fraction must be in (0, 1], got {data_fraction}")
+    episodes = []
+    for path in tqdm(files, desc="tokenise demos", leave=False):
+        key = hashlib.sha256(f"{checkpoint_hash(path)}{tokenizer_key}{camera}{wrist}{fast is None}"
+                             .encode()).hexdigest()[:16]
+        cache = path.parent / CACHE_DIR / f"{path.stem}_{key}.safetensors"
+        f = open_dataset(path)
+        try:
+            instruction = str(f["data"].attrs["language_instruction"])
+            names = demo_names(f)
+            if tokenizer_key and cache.is_file():
+                arrays = load_file(str(cache))
+            else:
+                arrays = {f"{n}/{k}": v for n in names
+                          for k, v in _encode_demo(f, n, vq, fast, camera, wrist).items()}
+                if tokenizer_key:
+                    cache.parent.mkdir(exist_ok=True)
+                    save_file(arrays, str(cache))
+        finally:
+            f.close()
+        for n in names[:math.ceil(data_fraction * len(names))]:
+            lengths = np.cumsum(arrays[f"{n}/action_lengths"])
+            actions = np.split(arrays[f"{n}/action_tokens"], lengths[:-1]) if len(lengths) else []
+            episodes.append(Episode(instruction, arrays[f"{n}/frames"], arrays[f"{n}/flows"],
+                                    arrays[f"{n}/wrist"], arrays[f"{n}/proprio"],
+                                    [a.tolist() for a in actions]))
+    return episodes
+
+
+def proprio_stats(episodes: list[Episode]) -> tuple[np.ndarray, np.ndarray]:
+    allp = np.concatenate([e.proprio for e in episodes])
+    return np.quantile(allp, 0.01, axis=0), np.quantile(allp, 0.99, axis=0)
+
+
+def build_samples(episodes: list[Episode], vocab: Vocabulary, cfg: FlowVLAConfig, stage: int,
+                  proprio_range: tuple[np.ndarray, np.ndarray] | None = None) -> list[S.Sequence]:
+    samples = []
+    for ep in episodes:
+        text = vocab.encode_text(ep.instruction, cfg.max_text_tokens)
+        wrist = ep.wrist if cfg.wrist else None
+        if stage == 1:
+            n = cfg.keyframes_per_sample
+            for s in range(len(ep.frames) - n + 1):
+                samples.append(S.stage1(vocab, cfg, text, ep.frames[s:s + n],
+                                        ep.flows[s:s + n - 1],
+                                        None if wrist is None else wrist[s:s + n]))
+        else:
+            bins = (S.bin_proprio(ep.proprio, *proprio_range, cfg.proprio_bins)
+                    if cfg.proprio else None)
+            for t in range(len(ep.actions)):
+                s = max(0, t - cfg.history + 1)
+                samples.append(S.stage2(vocab, text, ep.frames[s:t + 1], ep.actions[s:t + 1],
+                                        None if wrist is None else wrist[s:t + 1],
+                                        None if bins is None else bins[s:t + 1]))
+    if not samples:
+        raise DatasetError(f"no stage-{stage} samples: episodes are shorter than "
+                           f"{cfg.keyframes_per_sample} keyframes or have no complete chunk")
+    return samples
+
+
+def collate(batch: list[S.Sequence], pad: int = 0) -> dict[str, torch.Tensor]:
+    """Right-padded tensors; padding has weight 0 and attention mask 0."""
+    n = max(len(s) for s in batch)
+    ids = torch.full((len(batch), n), pad, dtype=torch.long)
+    kinds = torch.zeros((len(batch), n), dtype=torch.long)
+    weights = torch.zeros((len(batch), n))
+    mask = torch.zeros((len(batch), n), dtype=torch.long)
+    for i, s in enumerate(batch):
+        ids[i, :len(s)] = torch.tensor(s.ids)
+        kinds[i, :len(s)] = torch.tensor(s.kinds)
+        weights[i, :len(s)] = torch.tensor(s.weights)
+        mask[i, :len(s)] = 1
+    return {"ids": ids, "kinds": kinds, "weights": weights, "attention_mask": mask}

@@ -1,0 +1,173 @@
+"""FlowVLA training: stage 1 then stage 2 lower the loss; checkpoints resume exactly.
+
+The data is a small synthetic LIBERO-layout dataset: a coloured square moves across the
+frame (its flow map is a solid square of the motion's colour), and the actions are the
+smooth motion that moves it, so every token stream has structure to learn. The VQ is an
+untrained tiny VQTokenizer (a fixed deterministic image -> code map is all the sequence
+model needs) and FAST is fitted on the synthetic chunks.
+"""
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from flowvla_bench.models.fast import FASTTokenizer
+from flowvla_bench.models.flowvla.model import CheckpointError, load_checkpoint
+from flowvla_bench.models.flowvla.train import TrainArgs, read_log, train
+from flowvla_bench.models.vq import VQTokenizer, get_config
+
+INSTRUCTIONS = ["push the red square right", "push the blue square down"]
+K, STRIDE, SIZE = 6, 10, 32
+
+
+def _frame(pos, color):
+    im = np.zeros((SIZE, SIZE, 3), np.uint8)
+    im[..., 2] = 40  # a dim background, not black like static flow
+    x, y = int(pos[0]), int(pos[1])
+    im[y:y + 8, x:x + 8] = color
+    return im
+
+
+def write_synthetic_suite(folder: Path, demos: int = 4) -> list[Path]:
+    """Two tasks x ``demos`` demos of ``K`` keyframes, ``STRIDE`` steps apart."""
+    folder.mkdir(parents=True, exist_ok=True)
+    files = []
+    for task, text in enumerate(INSTRUCTIONS):
+        color = (220, 30, 30) if task == 0 else (30, 30, 220)
+        direction = np.array([1.0, 0.0]) if task == 0 else np.array([0.0, 1.0])
+        path = folder / f"task{task}_demo.hdf5"
+        with h5py.File(path, "w") as f:
+            data = f.create_group("data")
+            data.attrs["language_instruction"] = text
+            for d in range(demos):
+                g = data.create_group(f"demo_{d}")
+                steps = K * STRIDE
+                speed = 0.3 + 0.05 * d
+                t = np.arange(steps)
+                actions = np.zeros((steps, 7))
+                actions[:, :2] = direction * speed * (1 + 0.3 * np.sin(t / 9.0 + d))[:, None]
+                actions[:, 6] = np.where(t > steps // 2, 1.0, -1.0)
+                pos = np.array([2.0 + d, 2.0 + d]) + np.cumsum(actions[:, :2], 0) / 3
+                kf = np.arange(0, steps, STRIDE)
+                g["actions"] = actions
+                g["obs/keyframe_index"] = kf
+                g["obs/agentview_rgb"] = np.stack([_frame(pos[i], color) for i in kf])
+                g["obs/eye_in_hand_rgb"] = g["obs/agentview_rgb"][()][:, ::-1]
+                g["obs/ee_pos"] = np.c_[pos / SIZE, np.zeros(steps)]
+                g["obs/ee_ori"] = np.zeros((steps, 3))
+                g["obs/gripper_states"] = np.c_[actions[:, 6:], -actions[:, 6:]] * 0.04
+                g["flow/pair_index"] = np.stack([kf[:-1], kf[1:]], 1)
+                flow_color = (0, 200, 200) if task == 0 else (200, 0, 200)
+                g["flow_rgb/agentview"] = np.stack(
+                    [_frame(pos[i], flow_color) * (np.arange(3) > -1) for i in kf[:-1]]
+                ).astype(np.uint8)
+        files.append(path)
+    return files
+
+
+@pytest.fixture(scope="session")
+def synthetic(tmp_path_factory):
+    """(data folder, VQ dir, FAST dir) shared by the FlowVLA tests."""
+    root = tmp_path_factory.mktemp("flowvla")
+    files = write_synthetic_suite(root / "suite")
+    torch.manual_seed(0)
+    vq = VQTokenizer(get_config("tiny"))
+    vq.save(root / "vq")
+    chunks = []
+    for path in files:
+        with h5py.File(path) as f:
+            for name in f["data"]:
+                a = f[f"data/{name}/actions"][()]
+                chunks += [a[s:s + STRIDE] for s in range(0, len(a) - STRIDE + 1, 5)]
+    FASTTokenizer.fit(np.stack(chunks), vocab_size=300).save(root / "fast")
+    return root / "suite", root / "vq", root / "fast"
+
+
+def args(synthetic, out, **kw):
+    data, vq, fast = synthetic
+    return TrainArgs(data=data, vq=vq, fast=fast, out=out, config="tiny", threads=1, **kw)
+
+
+def mean_loss(rows, key, first):
+    vals = [r[key] for r in rows if r["kind"] == "train"]
+    return float(np.mean(vals[:5] if first else vals[-5:]))
+
+
+@pytest.fixture(scope="session")
+def stage1_ckpt(synthetic, tmp_path_factory):
+    out = tmp_path_factory.mktemp("stage1")
+    return train(args(synthetic, out, stage=1, steps=30)), out
+
+
+def test_stage1_lowers_flow_and_frame_loss(stage1_ckpt):
+    _, out = stage1_ckpt
+    rows = read_log(out)
+    assert len(rows) == 30 and {"loss_flow", "loss_frame"} <= set(rows[0])
+    assert "loss_action" not in rows[0], "stage 1 has no action loss"
+    for key in ("loss", "loss_flow", "loss_frame"):
+        first, last = mean_loss(rows, key, True), mean_loss(rows, key, False)
+        assert last < 0.8 * first, f"{key} did not fall enough: {first:.3f} -> {last:.3f}"
+
+
+def test_stage2_from_stage1_lowers_the_action_loss_and_trains_actions_only(
+        synthetic, stage1_ckpt, tmp_path):
+    ckpt, _ = stage1_ckpt
+    last = train(args(synthetic, tmp_path, stage=2, steps=30, init=ckpt))
+    rows = read_log(tmp_path)
+    assert {k for k in rows[0] if k.startswith("loss_")} == {"loss_action"}
+    first, final = mean_loss(rows, "loss_action", True), mean_loss(rows, "loss_action", False)
+    assert final < 0.6 * first, f"action loss did not fall enough: {first:.3f} -> {final:.3f}"
+    meta = json.loads((last / "meta.json").read_text())
+    assert meta["init"] == str(ckpt) and len(meta["data_hash"]) == 16
+    assert meta["vq_hash"] and meta["fast_hash"]
+
+
+def test_no_cot_mode_has_no_flow_in_its_loss(synthetic, tmp_path):
+    train(args(synthetic, tmp_path, stage=1, steps=3, mode="no_cot"))
+    assert "loss_flow" not in read_log(tmp_path)[0]
+
+
+class Killed(Exception):
+    pass
+
+
+def test_resume_after_a_kill_continues_exactly(synthetic, tmp_path):
+    full = tmp_path / "full"
+    train(args(synthetic, full, stage=1, steps=12, save_every=6))
+
+    def kill(ckpt, step):
+        raise Killed  # dies right after the step-6 checkpoint
+
+    cut = tmp_path / "cut"
+    with pytest.raises(Killed):
+        train(args(synthetic, cut, stage=1, steps=12, save_every=6, eval_every=6), kill)
+    assert (cut / "step_000006" / "model.safetensors").is_file(), "--eval-every checkpoint"
+    train(args(synthetic, cut, stage=1, steps=12, save_every=6))
+    a, b = read_log(full), read_log(cut)
+    assert [r["step"] for r in b] == list(range(1, 13))
+    np.testing.assert_allclose([r["loss"] for r in b], [r["loss"] for r in a], rtol=1e-5,
+                               err_msg="the resumed run diverged from the uninterrupted one")
+
+
+def test_bad_checkpoints_get_clear_errors(stage1_ckpt, tmp_path):
+    ckpt, _ = stage1_ckpt
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    for name in ("config.json", "vocab.json", "meta.json"):
+        (bad / name).write_text((ckpt / name).read_text())
+    with pytest.raises(CheckpointError, match="missing model.safetensors"):
+        load_checkpoint(bad)
+    (bad / "model.safetensors").write_bytes(b"not safetensors at all")
+    with pytest.raises(CheckpointError, match="not a readable safetensors file"):
+        load_checkpoint(bad)
+    cfg = json.loads((ckpt / "config.json").read_text())
+    cfg["flowvla"]["d_model"] = 128
+    cfg["flowvla"]["d_ff"] = 344
+    (bad / "config.json").write_text(json.dumps(cfg))
+    (bad / "model.safetensors").write_bytes((ckpt / "model.safetensors").read_bytes())
+    with pytest.raises(CheckpointError, match="does not match config.json"):
+        load_checkpoint(bad)
