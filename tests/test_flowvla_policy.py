@@ -1,0 +1,63 @@
+"""The FlowVLA agent: constrained decoding gives valid chunks; it acts through the runner."""
+
+import numpy as np
+import pytest
+import torch
+from test_flowvla_train import args, synthetic  # noqa: F401  (the shared fixture)
+
+from flowvla_bench.harness.agent import check_chunk, load_spec
+from flowvla_bench.harness.runner import RunConfig, run
+from flowvla_bench.models.flowvla.model import CheckpointError
+from flowvla_bench.models.flowvla.policy import ActionOnly, FlowVLAPolicy
+from flowvla_bench.models.flowvla.train import train
+
+
+@pytest.fixture(scope="module")
+def policy_ckpt(synthetic, tmp_path_factory):  # noqa: F811
+    root = tmp_path_factory.mktemp("policy")
+    stage1 = train(args(synthetic, root / "s1", stage=1, steps=3))
+    return train(args(synthetic, root / "s2", stage=2, steps=5, init=stage1))
+
+
+def test_action_only_processor_leaves_only_action_tokens_and_eoa():
+    allowed = [5, 6, 7, 9]
+    scores = torch.randn(64, 12) * 10
+    picked = ActionOnly(allowed, 12)(None, scores).argmax(-1)
+    assert set(picked.tolist()) <= set(allowed)
+    assert not set(scores.argmax(-1).tolist()) <= set(allowed), "unconstrained would escape"
+
+
+def test_constrained_decoding_yields_action_tokens_and_valid_chunks(policy_ckpt):
+    agent = FlowVLAPolicy(checkpoint=policy_ckpt, mode="full", max_action_tokens=40)
+    agent.reset("push the red square right", {})
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        obs = {"agentview_rgb": rng.integers(0, 255, (128, 128, 3), dtype=np.uint8),
+               "eye_in_hand_rgb": rng.integers(0, 255, (128, 128, 3), dtype=np.uint8),
+               "proprio": np.zeros(8)}
+        chunk = agent.act(obs)
+        assert agent.last_tokens and all(t in agent.vocab.action_ids()
+                                         for t in agent.last_tokens)
+        assert len(agent.last_tokens) <= 40
+        ok, why = check_chunk(chunk)
+        assert ok is not None, why
+        assert chunk.shape == (agent.fast.chunk, 7) and np.abs(chunk).max() <= 1.0
+    assert len(agent.history) == max(agent.cfg.history - 1, 1), "history is bounded"
+
+
+def test_agent_refuses_a_checkpoint_of_another_mode(policy_ckpt):
+    with pytest.raises(CheckpointError, match="pre-trained in mode 'full'.*expects mode 'no_cot'"):
+        FlowVLAPolicy(checkpoint=policy_ckpt, mode="no_cot")
+
+
+def test_agent_acts_for_one_episode_through_the_harness_runner(policy_ckpt, tmp_path):
+    spec = load_spec("flowvla", checkpoint=str(policy_ckpt))
+    cfg = RunConfig(spec=spec, suite="libero_spatial", tasks=[0], trials=1, max_steps=20,
+                    out=tmp_path, command="pytest")
+    records = run(cfg)
+    assert len(records) == 1
+    r = records[0]
+    # an untrained-for-this-scene policy just runs out of steps; any agent fault would
+    # be named here instead (exception, bad chunk shape, NaN)
+    assert r["failure_reason"] == "step limit 20 reached", r["failure_reason"]
+    assert r["steps"] == 20 and r["checkpoint_hash"]
