@@ -13,7 +13,8 @@ from pathlib import Path
 # Each layer adds its subcommands with ``add_commands(subparsers)``.
 COMMAND_MODULES: tuple[str, ...] = ("flowvla_bench.harness.commands", "flowvla_bench.data.commands",
                                    "flowvla_bench.envs.metaworld_commands",
-                                   "flowvla_bench.models.tokenizer_commands")
+                                   "flowvla_bench.models.tokenizer_commands",
+                                   "flowvla_bench.models.flowvla_commands")
 
 
 def _tasks(arg: str | None, n: int) -> list[int]:
