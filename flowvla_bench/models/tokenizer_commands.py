@@ -40,7 +40,8 @@ def cmd_train_vq(args) -> None:
     held = load_images(files, config.image_size, "eval", cfg.holdout_every)
     print(f"train-vq {config.name}: {len(train.frames)} frames + {len(train.flow_maps)} flow "
           f"maps for training, {len(held.frames)} + {len(held.flow_maps)} held out")
-    result = train_vq(config, train, held, args.out, cfg, fresh=args.fresh)
+    result = train_vq(config, train, held, args.out, cfg, fresh=args.fresh,
+                      stop_at=args.stop_after)
     last = result["history"][-1] if result["history"] else {}
     print(f"\n{_provenance_line()}\nsteps {result['step']}, train wall time "
           f"{result['wall_time_s']:.0f} s; last eval: {json.dumps(last)}\ncheckpoint: {args.out}")
@@ -162,6 +163,8 @@ def add_commands(sub) -> None:
     p.add_argument("--image-size", type=int, help="override the config's")
     p.add_argument("--threads", type=int, help="torch CPU threads")
     p.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
+    p.add_argument("--stop-after", type=int,
+                   help="end this run at that step (schedule unchanged); rerun to resume")
     p.set_defaults(func=cmd_train_vq)
 
     p = sub.add_parser("eval-vq", help="PSNR, codebook usage and flow EPE of a VQ tokenizer")

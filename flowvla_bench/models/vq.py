@@ -184,11 +184,17 @@ class VQTokenizer(torch.nn.Module):
     def encode(self, images: np.ndarray | torch.Tensor) -> torch.LongTensor:
         """uint8 (N, H, W, 3) -> (N, tokens_per_image) code ids, row-major."""
         was = self.training
-        self.eval()  # eval: no EMA update or code restarts, so encode is a pure function
+        # eval: no EMA update or code restarts; and an untrained codebook must not k-means
+        # initialise itself from whatever is being encoded, so encode is a pure function
+        codebook = self.quantizer._codebook
+        initted = codebook.initted.clone()
+        self.eval()
         try:
+            codebook.initted.fill_(True)
             z = self.encoder(self.to_tensor(images))
             _, codes, _ = self.quantizer(z)
         finally:
+            codebook.initted.copy_(initted)
             self.train(was)
         return codes.reshape(len(codes), -1).long()
 

@@ -184,8 +184,13 @@ def quick_eval(model: VQTokenizer, data: ImageData, limit: int = 128) -> dict[st
 
 
 def train_vq(config: VQConfig, train: ImageData, held_out: ImageData, out: str | Path,
-             cfg: TrainConfig, fresh: bool = False, progress: bool = True) -> dict:
-    """Train (or resume) a tokenizer into ``out``; returns the last eval and timing."""
+             cfg: TrainConfig, fresh: bool = False, progress: bool = True,
+             stop_at: int | None = None) -> dict:
+    """Train (or resume) a tokenizer into ``out``; returns the last eval and timing.
+
+    ``stop_at`` ends this run early at that step (with a checkpoint) without changing the
+    learning-rate schedule, which always spans ``cfg.steps``; run again to resume.
+    """
     out = Path(out)
     torch.manual_seed(cfg.seed)
     model = VQTokenizer(config)
@@ -197,8 +202,9 @@ def train_vq(config: VQConfig, train: ImageData, held_out: ImageData, out: str |
         log.info("resumed %s at step %d", out, step)
     model.train()
     bar = tqdm(total=cfg.steps, initial=step, desc=f"train-vq {config.name}", disable=not progress)
-    last_loss = float("nan")
-    while step < cfg.steps:
+    last_loss, losses = float("nan"), []
+    end = cfg.steps if stop_at is None else min(stop_at, cfg.steps)
+    while step < end:
         t0 = time.perf_counter()
         for group in opt.param_groups:
             group["lr"] = lr_at(step, cfg)
@@ -212,9 +218,10 @@ def train_vq(config: VQConfig, train: ImageData, held_out: ImageData, out: str |
         step += 1
         wall += time.perf_counter() - t0
         last_loss = loss.item()
+        losses.append(last_loss)
         bar.update(1)
         bar.set_postfix(loss=f"{last_loss:.4f}", rec=f"{rec.item():.4f}")
-        if step % cfg.eval_every == 0 or step == cfg.steps:
+        if step % cfg.eval_every == 0 or step == end:
             row = {"step": step, "loss": last_loss, "rec": rec.item(), "commit": commit.item(),
                    "wall_time_s": round(wall, 1), **quick_eval(model, held_out)}
             history.append(row)
@@ -222,7 +229,7 @@ def train_vq(config: VQConfig, train: ImageData, held_out: ImageData, out: str |
             tqdm.write(json.dumps(row))
             _save_state(out, model, opt, step, cfg, history, wall)
     bar.close()
-    return {"step": step, "wall_time_s": wall, "history": history}
+    return {"step": step, "wall_time_s": wall, "history": history, "losses": losses}
 
 
 # -- full evaluation -----------------------------------------------------------------------
