@@ -1,0 +1,113 @@
+"""FlowVLA agent latency: ms per action chunk and per generated token, tiny and mini.
+
+    python benchmarks/inference_latency.py [--fast ckpt/fast-libero_spatial]
+        [--vq ckpt/vq-mini] [--data data/libero_spatial] [--repeats 10]
+
+Latency does not depend on the weights, so the backbones are random-init checkpoints of
+each named size; the VQ and FAST tokenizers are the given ones (random-init VQ mini if
+``--vq`` is missing). Every chunk is decoded to exactly ``N`` tokens (``<eoa>`` is masked),
+``N`` the mean FAST length of the data's chunks (or ``--tokens``). One chunk = VQ-encode the
+128x128 frame + prefill the context after the cached prefix + N decode steps + FAST
+decode; per token = (t(N) - t(1)) / (N - 1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from flowvla_bench.harness.agent import checkpoint_hash
+from flowvla_bench.models.fast import FASTTokenizer
+from flowvla_bench.models.flowvla.config import FlowVLAConfig
+from flowvla_bench.models.flowvla.model import build_model, n_params, save_checkpoint
+from flowvla_bench.models.flowvla.policy import FlowVLAPolicy
+from flowvla_bench.models.flowvla.vocab import Vocabulary, fit_text_tokenizer
+from flowvla_bench.models.vq import VQTokenizer, get_config
+from flowvla_bench.provenance import provenance
+
+INSTRUCTION = "pick up the black bowl between the plate and the ramekin and place it on the plate"
+
+
+def mean_fast_tokens(fast: FASTTokenizer, data: Path) -> float:
+    import h5py
+
+    lengths = []
+    for path in sorted(data.glob("*.hdf5")):
+        with h5py.File(path) as f:
+            for name in f["data"]:
+                a = f[f"data/{name}/actions"][()]
+                chunks = [a[s:s + fast.chunk] for s in range(0, len(a) - fast.chunk + 1, 10)]
+                lengths += [len(t) for t in fast.encode(np.stack(chunks))]
+    return float(np.mean(lengths))
+
+
+def timed(fn, repeats: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times) * 1000
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--fast", default="ckpt/fast-libero_spatial")
+    p.add_argument("--vq", default="ckpt/vq-mini")
+    p.add_argument("--data", default="data/libero_spatial")
+    p.add_argument("--tokens", type=int, help="tokens per chunk (default: data mean)")
+    p.add_argument("--repeats", type=int, default=10)
+    p.add_argument("--configs", default="tiny,mini")
+    p.add_argument("--threads", default="1,2")
+    a = p.parse_args()
+    tmp = Path(tempfile.mkdtemp())
+    fast_dir, vq_dir = Path(a.fast), Path(a.vq)
+    if not vq_dir.exists():
+        torch.manual_seed(0)
+        vq_dir = tmp / "vq"
+        VQTokenizer(get_config("mini")).save(vq_dir)
+    fast, vq = FASTTokenizer.load(fast_dir), VQTokenizer.load(vq_dir)
+    n_tok = a.tokens or round(mean_fast_tokens(fast, Path(a.data)))
+    prov = provenance()
+    print(f"FlowVLA inference latency (git {prov['git_sha']}, VQ {vq_dir}, FAST {fast_dir}, "
+          f"{n_tok} tokens per chunk, median of {a.repeats})\n")
+    print("| config | params | history | context tokens | threads | ms / chunk | ms / token |")
+    print("|---|---|---|---|---|---|---|")
+    vocab = Vocabulary(fit_text_tokenizer([INSTRUCTION]), vq.codebook_size, fast.vocab_size)
+    frame = np.random.default_rng(0).integers(0, 255, (128, 128, 3), dtype=np.uint8)
+    obs = {"agentview_rgb": frame, "eye_in_hand_rgb": frame, "proprio": np.zeros(8)}
+    for name in a.configs.split(","):
+        cfg = FlowVLAConfig.named(name)
+        model = build_model(cfg, vocab.size)
+        ckpt = tmp / name
+        save_checkpoint(ckpt, model, cfg, vocab, 2, 0, {
+            "vq": str(vq_dir.resolve()), "fast": str(fast_dir.resolve()),
+            "vq_hash": checkpoint_hash(vq_dir), "fast_hash": checkpoint_hash(fast_dir),
+            "proprio_q01": [0.0] * 8, "proprio_q99": [1.0] * 8})
+        for threads in (int(t) for t in a.threads.split(",")):
+            agent = FlowVLAPolicy(checkpoint=ckpt, threads=threads)
+            agent.processor = agent.first  # never <eoa>: exactly max_action_tokens tokens
+            agent.reset(INSTRUCTION, {})
+            for _ in range(cfg.history):  # a full history window, as mid-episode
+                agent.max_action_tokens = n_tok
+                agent.act(obs)
+            past = agent.history[-(cfg.history - 1):] if cfg.history > 1 else []
+            context = len(agent.prefix) + sum(map(len, past)) + vq.tokens_per_image + 3
+            agent.max_action_tokens = n_tok
+            chunk_ms = timed(lambda agent=agent: agent.act(obs), a.repeats)
+            agent.max_action_tokens = 1
+            one_ms = timed(lambda agent=agent: agent.act(obs), a.repeats)
+            per_tok = (chunk_ms - one_ms) / max(n_tok - 1, 1)
+            print(f"| {name} | {n_params(model) / 1e6:.2f}M | {cfg.history} | {context} | "
+                  f"{threads} | {chunk_ms:.1f} | {per_tok:.2f} |")
+
+
+if __name__ == "__main__":
+    main()
