@@ -75,6 +75,17 @@ def test_save_load_round_trip_gives_the_same_codes(tmp_path):
     assert torch.equal(back.encode(images), model.encode(images))
 
 
+def test_decode_of_encode_matches_the_training_forward(tmp_path):
+    train, held = _data(0), _data(10)
+    cfg = TrainConfig(steps=4, batch_size=8, warmup=1, eval_every=4)
+    train_vq(VQConfig(**TEST_CONFIG), train, held, tmp_path / "vq", cfg, progress=False)
+    model = VQTokenizer.load(tmp_path / "vq")
+    images = held.frames[:4]
+    with torch.no_grad():
+        recon, _, _ = model(model.to_tensor(images))
+    np.testing.assert_array_equal(model.decode(model.encode(images)), model.to_images(recon))
+
+
 def test_decode_rejects_bad_codes():
     model = make()
     with pytest.raises(ValueError, match="code ids must be in"):

@@ -176,8 +176,8 @@ class VQTokenizer(torch.nn.Module):
 
     def codes_to_latent(self, codes: torch.Tensor) -> torch.Tensor:
         g = self.config.grid
-        q = self.quantizer.get_output_from_indices(codes.reshape(len(codes), g * g))
-        return q.reshape(len(codes), g, g, -1).permute(0, 3, 1, 2)
+        # with accept_image_fmap, (N, g, g) ids give the (N, C, g, g) map forward() quantises to
+        return self.quantizer.get_output_from_indices(codes.reshape(len(codes), g, g))
 
     # -- public API -----------------------------------------------------------------------
     @torch.no_grad()
