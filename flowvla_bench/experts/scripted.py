@@ -40,6 +40,9 @@ ROT_TOL = 0.06  # rad; a waypoint is reached only with the gripper yaw aligned
 CONTACT_ZONE, CONTACT_SPEED = 0.04, 0.4
 RAY_TOP = 2.0  # m, rays for obstacle heights start here
 PLACE_CLEARANCE = 0.004  # m between the held object's bottom and its support at release
+INSERT_CLEARANCE = 0.015  # m above the support while carrying into an enclosure
+FREE_SPOT_HEADROOM = 0.15  # m above a region within which an item blocks a spot
+ENTRY_MARGIN = 0.12  # m in front of an enclosure's opening where the level carry starts
 MAX_GRASPS = 4  # grasp attempts per object
 Q7_SAFE = 2.3  # rad; the Panda's wrist joint limit is 2.9
 COMFORT_REACH = 0.55  # m from the robot base, in the horizontal plane
@@ -47,6 +50,10 @@ KNOB_GRIP_ABOVE = 0.025  # m, grip site above a knob's origin: fingertips just c
 DRAWER_OPEN = 0.15  # m a drawer is pulled out (Open reads above 0.06)
 DRAWER_STANDOFF = 0.10  # m in front of a handle, where the gripper lines up
 DRAWER_SWING_Z = 1.1  # m, lowest height at which the gripper turns to point at a cabinet
+DOOR_PUSH_BELOW_TOP = 0.03  # m: the fingertips push here, so the palm clears the top
+DOOR_STANDOFF = 0.04  # m off the door's face where the fingertips come down
+DOOR_LEAD = 0.25  # rad the push target runs ahead of the door
+DOOR_PUSH_SPEED = 0.4  # action norm while pushing: faster and the door outruns the fingers
 KNOB_ON, KNOB_OFF = 0.9, 0.0  # rad the knob is turned to (TurnOn reads above 0.5)
 KNOB_TURN_SPEED = 0.3  # rotation action norm while turning: faster and the fingers slip
 # Skills run in this order, whatever the order of the goal facts: open and switch first,
@@ -115,13 +122,14 @@ class Skill:
 
         return float(min((yaw0 + k * np.pi for k in range(-3, 4)), key=cost))
 
-    def _surface_z(self, xy: np.ndarray) -> float:
-        """Height of the highest geom at ``xy``, ignoring the robot and the skill's object."""
+    def _surface_z(self, xy: np.ndarray, top: float = RAY_TOP) -> float:
+        """Height of the highest geom at ``xy`` below ``top``, ignoring the robot and the
+        skill's object."""
         m, d = self.scene.mj_model, self.scene.mj_data
         ignore = {-2} if self.obj is None else {-2, self.scene.owner_index(self.obj)}
         geom = np.array([-1], dtype=np.int32)
         group = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)  # collision geoms only
-        z = RAY_TOP
+        z = top
         for _ in range(64):  # step past ignored geoms (each crossed geom: entry, exit)
             dist = mujoco.mj_ray(m, d, np.array([xy[0], xy[1], z]), np.array([0.0, 0.0, -1.0]),
                                  group, 1, -1, geom)
@@ -169,13 +177,26 @@ class PickPlace(Skill):
             Phase("close", lambda: self.grip, CLOSE, tol=1.0, min_steps=10, max_steps=10),
             Phase("lift", lambda: np.array([*self.grip[:2], self.travel_z]), CLOSE, tol=0.008),
             # lowering also corrects xy, so carrying may end a few cm short
-            Phase("carry", lambda: self._place_target(above=True), CLOSE, tol=0.03,
-                  holding=True),
-            Phase("lower", lambda: self._place_target(above=False), CLOSE, tol=0.005,
+            Phase("carry", lambda: self._place_target("above"), CLOSE, tol=0.03, holding=True),
+        ]
+        if self.entry is not None:  # under a roof: in through the front, out the same way
+            self.phases += [
+                Phase("down", lambda: self._place_target("entry"), CLOSE, tol=0.01,
+                      holding=True),
+                Phase("insert", lambda: self._place_target("inside"), CLOSE, tol=0.01,
+                      holding=True),
+            ]
+        self.phases += [
+            Phase("lower", lambda: self._place_target("down"), CLOSE, tol=0.005,
                   ends_on_stall=True, holding=True),
             Phase("release", lambda: self.hold, OPEN, tol=1.0, min_steps=8, max_steps=8),
-            Phase("retreat", lambda: self.hold + [0, 0, 0.10], OPEN, tol=0.02, max_steps=30),
         ]
+        if self.entry is not None:
+            self.phases.append(Phase("out", lambda: np.array([*self.entry, self.hold[2]]),
+                                     OPEN, tol=0.02, max_steps=40))
+        self.phases.append(Phase("retreat", lambda: np.array(
+            [*self.eef()[:2], self.hold[2] + 0.10]) if self.entry is not None
+            else self.hold + [0, 0, 0.10], OPEN, tol=0.02, max_steps=30))
 
     def _plan(self) -> None:
         centre = self.scene.body_pos(self.obj)
@@ -186,11 +207,30 @@ class PickPlace(Skill):
         self.grip = np.array([*grip_xy, grip_z])
         # Travel heights clear every obstacle under the path: the open fingertips on the way
         # to the grasp, the held object's bottom on the way to the target.
-        self.approach_z = max(self.grip[2] + 0.05, self._path_height(self.rise_xy, self.grip[:2])
+        top = centre[2] + self.half_h  # the object's own top: the path rays ignore it
+        self.approach_z = max(self.grip[2] + 0.05, top + FINGERTIP_BELOW_SITE + 0.02,
+                              self._path_height(self.rise_xy, self.grip[:2])
                               + FINGERTIP_BELOW_SITE + 0.03)
+        self.entry = self._entry_point()
         carried = max(0.05, float(self.scene.entity(self.obj).model.horizontal_radius) + 0.01)
+        goal_xy = self._target_xy() if self.entry is None else self.entry
         self.travel_z = max(self.grip[2] + 0.06, self._path_height(
-            self.grip[:2], self._target_xy(), carried) + self.info.grasp_height + 0.03)
+            self.grip[:2], goal_xy, carried) + self.info.grasp_height + 0.03)
+
+    def _entry_point(self) -> np.ndarray | None:
+        """For a target under a roof (a microwave's cavity), the point in front of its opening
+        from which the held object goes in level; None when the target is open above."""
+        if self.target in self.scene.entities:
+            return None
+        xy, floor = self._target_xy(), self._support_top() + 0.02
+        if self._surface_z(xy) <= floor:
+            return None
+        front = self.scene.body_mat(self.scene.region(self.target).owner)[:2, 0]
+        front = front / np.linalg.norm(front)
+        for d in np.arange(0.02, 0.6, 0.01):
+            if self._surface_z(xy + d * front) <= floor:
+                return xy + (d + ENTRY_MARGIN) * front
+        raise ValueError(f"the scripted expert finds no opening to reach {self.target}")
 
     def after(self, phase: str) -> str | None:
         if phase == "lower":
@@ -198,7 +238,7 @@ class PickPlace(Skill):
         held = self.scene.is_grasped(self.obj)
         lifted = self.scene.body_pos(self.obj)[2] - self.start_z > 0.02
         missed = phase == "lift" and not (held and lifted)
-        dropped = phase in ("carry", "lower") and not held
+        dropped = phase in ("carry", "down", "insert", "lower") and not held
         if (missed or dropped) and len(self.tried) < MAX_GRASPS:
             logger.debug("%s: grasp lost after %s; retrying from another side", self.obj, phase)
             self._plan()
@@ -273,8 +313,9 @@ class PickPlace(Skill):
         model = self.scene.entity(self.obj).model
         radius = float(min(model.total_size[:2]) if hasattr(model, "total_size")
                        else model.horizontal_radius) + 0.008
-        grid = [np.array([x, y]) for x in np.linspace(-frame.half[0], frame.half[0], 5)
-                for y in np.linspace(-frame.half[1], frame.half[1], 5)]
+        inner = 0.75 * frame.half  # a margin for placement error: the centre must stay in
+        grid = [np.array([x, y]) for x in np.linspace(-inner[0], inner[0], 5)
+                for y in np.linspace(-inner[1], inner[1], 5)]
         # the whole disc, in 4 mm steps along 8 spokes: a drawer's 6 mm wall must not slip
         # between samples
         steps = np.linspace(0.0, radius, max(2, int(np.ceil(radius / 0.004)) + 1))
@@ -283,21 +324,27 @@ class PickPlace(Skill):
                 for d in steps]
         floor = frame.pos[2] + 0.01
 
-        def clear(p: np.ndarray) -> bool:
-            return all(self._surface_z((frame.pos + frame.rot @ np.array([*(p + q), 0.0]))[:2])
-                       < floor for q in disc)
+        def clear(p: np.ndarray) -> bool:  # rays start below a roof over the region
+            return all(self._surface_z((frame.pos + frame.rot @ np.array([*(p + q), 0.0]))[:2],
+                                       top=frame.pos[2] + FREE_SPOT_HEADROOM) < floor
+                       for q in disc)
 
         start = frame.rot.T @ (self.scene.body_pos(self.obj) - frame.pos)
         free = [p for p in grid if clear(p)]
         return min(free, key=lambda p: np.linalg.norm(p - start[:2])) if free else np.zeros(2)
 
-    def _place_target(self, above: bool) -> np.ndarray:
-        """Where the eef must be for the held object to sit on the target; the grip offset
-        is re-measured every step, so slip in the grasp is corrected."""
+    def _place_target(self, stage: str) -> np.ndarray:
+        """Where the eef must be for the held object to be at ``stage``: ``above`` the target
+        (or its entry) at travel height, at the ``entry`` or ``inside`` at insertion height, or
+        set ``down`` on it. The grip offset is re-measured every step, so slip is corrected."""
         offset = self.scene.body_pos(self.obj) - self.eef()
-        obj_z = self._support_top() + self.half_h + PLACE_CLEARANCE
-        z = self.travel_z if above else obj_z - offset[2]
-        return np.array([*(self._target_xy() - offset[:2]), z])
+        support = self._support_top() + self.half_h
+        xy = self.entry if stage in ("above", "entry") and self.entry is not None else \
+            self._target_xy()
+        z = {"above": self.travel_z, "entry": support + INSERT_CLEARANCE - offset[2],
+             "inside": support + INSERT_CLEARANCE - offset[2],
+             "down": support + PLACE_CLEARANCE - offset[2]}[stage]
+        return np.array([*(xy - offset[:2]), z])
 
 
 class TurnKnob(Skill):
@@ -415,6 +462,56 @@ class Drawer(Skill):
         return np.column_stack([across, np.cross(d, across), d])
 
 
+class Door(Skill):
+    """Close a hinged door by pushing its outer face with the closed fingertips just below
+    its top edge, following it round; the palm passes over the door and the cabinet."""
+
+    def __init__(self, scene: BDDLScene, owner: str, joint: str):
+        super().__init__(scene)
+        m, d = scene.mj_model, scene.mj_data
+        self.joint = f"{owner}_{joint}"
+        jid = m.joint(self.joint).id
+        self.body = int(m.jnt_bodyid[jid])
+        self.axis_local = m.jnt_axis[jid].copy()
+        panel = m.geom(f"{owner}_{joint}_frame")  # the door slab, along its local +y
+        self.width = 2 * float(panel.size[1])
+        self.face_x = float(panel.pos[0] + panel.size[0])
+        top = float((d.xpos[self.body] + d.xmat[self.body].reshape(3, 3) @ (
+            panel.pos + [0, 0, panel.size[2]]))[2])
+        self.push_z = top - DOOR_PUSH_BELOW_TOP + FINGERTIP_BELOW_SITE
+        # the hand's long side lies along the closed door, so it ends flat to the front
+        along = scene.body_mat(owner)[:, 1]
+        self.yaw = self._gripper_yaw(float(np.arctan2(along[1], along[0])), d.xpos[self.body])
+        start = self.eef()
+        self.travel_z = max(start[2], top + 0.08, self._path_height(
+            start[:2], self.contact(0.0, DOOR_STANDOFF)[:2]) + 0.08)
+        self.phases = [
+            Phase("rise", lambda: np.array([*start[:2], self.travel_z]), CLOSE, tol=0.03,
+                  align=False),
+            Phase("approach", lambda: np.array([*self.contact(0.0, DOOR_STANDOFF)[:2],
+                                                self.travel_z]), CLOSE, tol=0.01),
+            Phase("descend", lambda: self.contact(0.0, DOOR_STANDOFF), CLOSE, tol=0.006),
+            # the target runs ahead of the door, so its error never shrinks: no stall test
+            Phase("push", lambda: self.contact(DOOR_LEAD, 0.0), CLOSE, tol=0.004,
+                  speed=DOOR_PUSH_SPEED, done=lambda: self.angle() < 0.003, max_steps=160),
+            Phase("retreat", lambda: self.eef() + [0, 0, 0.06], OPEN, tol=0.02, max_steps=20),
+        ]
+
+    def angle(self) -> float:
+        return float(self.scene.mj_data.joint(self.joint).qpos[0])
+
+    def contact(self, lead: float, standoff: float) -> np.ndarray:
+        """Eef target: a point ``standoff`` off the door's outer face, 70% of the way to its
+        free edge, with the door turned a further ``lead`` rad towards closed."""
+        d = self.scene.mj_data
+        rot = d.xmat[self.body].reshape(3, 3)
+        axis = rot @ self.axis_local
+        ahead = Rotation.from_rotvec(-min(lead, self.angle() + 0.02) * axis).as_matrix()
+        local = np.array([self.face_x + FINGER_HALF_WIDTH + standoff, 0.7 * self.width, 0.0])
+        point = d.xpos[self.body] + ahead @ rot @ local
+        return np.array([point[0], point[1], self.push_z])
+
+
 class ScriptedExpert:
     """Solves a task's goal by running one skill per goal fact, in order."""
 
@@ -446,8 +543,11 @@ class ScriptedExpert:
         if fact.predicate in ("TurnOn", "TurnOff"):
             return TurnKnob(self.scene, owner, joint, KNOB_ON if fact.predicate == "TurnOn"
                             else KNOB_OFF)
-        if joint in self.scene.entity(owner).info.handles:
+        info = self.scene.entity(owner).info
+        if joint in info.handles:
             return Drawer(self.scene, owner, joint, open_it=fact.predicate == "Open")
+        if joint in info.doors and fact.predicate == "Close":
+            return Door(self.scene, owner, joint)
         raise ValueError(f"the scripted expert cannot {fact.predicate} {fact.args[0]}: "
                          f"{owner}'s joint {joint!r} has no handle")
 

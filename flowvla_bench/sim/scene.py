@@ -254,7 +254,9 @@ class BDDLScene(ManipulationEnv):
                     # table regions span their ranges; object regions jitter by 5 mm
                     jitter = frame.half if frame.owner == TABLE else np.array([0.005, 0.005])
                     xr, yr = (-jitter[0], jitter[0]), (-jitter[1], jitter[1])
-                    sampler = self._sampler(obj, xr, yr, rng)
+                    spec = self.task.regions.get(target)
+                    yaw = tuple(spec.yaw_rotation[0]) if spec and spec.yaw_rotation else None
+                    sampler = self._sampler(obj, xr, yr, rng, yaw)
                     placed.update(sampler.sample(
                         fixtures=placed, reference=tuple(frame.pos), on_top=True))
                 pending.remove(fact)
@@ -264,10 +266,11 @@ class BDDLScene(ManipulationEnv):
             self.sim.data.set_joint_qpos(model.joints[0], np.concatenate([pos, quat]))
         mujoco.mj_forward(self.mj_model, self.mj_data)
 
-    def _sampler(self, obj: str, x_range, y_range, rng) -> UniformRandomSampler:
+    def _sampler(self, obj: str, x_range, y_range, rng, yaw=None) -> UniformRandomSampler:
+        """``yaw``: a region's ``(:yaw_rotation ((lo hi)))``; without one, any yaw."""
         return UniformRandomSampler(
             name=f"{obj}_sampler", mujoco_objects=self.entity(obj).model,
-            x_range=x_range, y_range=y_range, rotation=None,
+            x_range=x_range, y_range=y_range, rotation=yaw,
             ensure_object_boundary_in_range=False, ensure_valid_placement=True,
             z_offset=0.002, rng=rng,  # drop from 2 mm, and clears the stacking check
         )
@@ -285,4 +288,6 @@ class BDDLScene(ManipulationEnv):
         owner, joint = self.articulation(region_or_obj)
         lo, hi = {"Open": (0.15, 0.155), "Close": (0.0, 0.0),
                   "TurnOn": (1.0, 1.2), "TurnOff": (0.0, 0.0)}[predicate]
+        if predicate == "Open" and joint in self.entity(owner).info.doors:
+            lo, hi = 1.6, 1.75  # rad: a door swung well clear of its opening
         self.set_joint_qpos(owner, joint, float(rng.uniform(lo, hi)))

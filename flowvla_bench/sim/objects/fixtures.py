@@ -16,5 +16,7 @@ CATEGORIES = {
     "flat_stove": ObjectInfo(xml_fixture("flat_stove"), fixture=True, regions=("cook_region",),
                              joints={"cook_region": "knob"}),
     "wine_rack": ObjectInfo(xml_fixture("wine_rack"), fixture=True, regions=("top_region",)),
+    "microwave": ObjectInfo(xml_fixture("microwave"), fixture=True, regions=("heating_region",),
+                            joints={"heating_region": "door"}, doors=("door",)),
 }
 ALIASES: dict[str, str] = {}

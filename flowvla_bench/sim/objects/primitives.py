@@ -30,6 +30,7 @@ class ObjectInfo:
     regions: tuple[str, ...] = ()
     joints: dict[str, str] = field(default_factory=dict)  # region -> joint that opens it
     handles: dict[str, str] = field(default_factory=dict)  # drawer joint -> its handle site
+    doors: tuple[str, ...] = ()  # hinged door joints, closed by pushing the door
 
 
 def ring(n: int, r_in: float, r_out: float, half_h: float, z: float, rgba,
