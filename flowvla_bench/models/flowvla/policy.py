@@ -6,8 +6,9 @@ KV cache kept; each ``act`` crops the cache back to the prefix, runs the rest in
 forward pass and decodes greedily token by token over ``past_key_values`` (a lean loop:
 ``generate()`` costs ~3 ms a token in Python overhead here). ``ActionOnly`` (an HF
 ``LogitsProcessor``, so ``generate()`` can use it too) allows only FAST tokens and
-``<eoa>`` (not ``<eoa>`` first: a chunk has at least one token). The tokens are FAST-decoded (which de-normalises them), clipped to the action
-box, and the first ``execute`` steps are returned for the runner to run open loop.
+``<eoa>`` (not ``<eoa>`` first: a chunk has at least one token). The tokens are
+FAST-decoded (which de-normalises them), clipped to the action box, and the first
+``execute`` steps are returned for the runner to run open loop.
 """
 
 from __future__ import annotations

@@ -38,6 +38,7 @@ from flowvla_bench.models.flowvla.model import (
     sequence_loss,
 )
 from flowvla_bench.models.flowvla.vocab import Vocabulary, fit_text_tokenizer
+from flowvla_bench.provenance import provenance
 
 logger = logging.getLogger(__name__)
 BACKBONE = ("d_model", "n_layers", "n_heads", "d_ff", "max_positions", "rope_theta")
@@ -175,7 +176,7 @@ def _train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None) -> Pa
             "episodes": len(episodes), "samples": len(samples), "seed": args.seed,
             "config_name": args.config, "params": n_params(model),
             "proprio_q01": prange[0].tolist(), "proprio_q99": prange[1].tolist(),
-            "args": {k: str(v) for k, v in asdict(args).items()}, **init_meta}
+            "args": {k: str(v) for k, v in asdict(args).items()}, **provenance(), **init_meta}
 
     decay = [p for p in model.parameters() if p.ndim >= 2]
     no_decay = [p for p in model.parameters() if p.ndim < 2]
