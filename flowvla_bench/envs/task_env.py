@@ -192,6 +192,9 @@ class TaskSuiteEnv(gym.Env):
         if self.scene is None:
             raise RuntimeError("call reset() before step()")
         self.scene.step(np.clip(action, -1.0, 1.0))
+        # robosuite leaves positions one physics substep behind its state: bring them up to
+        # date, so observations, success and re-rendered dataset frames describe one instant
+        mujoco.mj_forward(self.scene.mj_model, self.scene.mj_data)
         failure = self._instability()
         if failure is None:
             self.metrics.update()
