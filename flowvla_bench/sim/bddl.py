@@ -309,7 +309,7 @@ def canonical_table(spec: TaskSpec) -> TaskSpec:
 
 def parse_bddl(text: str, path: str | None = None) -> TaskSpec:
     """Parse BDDL source text; raises BDDLError with 'FILE:LINE:' on malformed input."""
-    return canonical_table(_Parser(text, path).parse())
+    return _Parser(text, path).parse()
 
 
 def load_bddl(path: str | os.PathLike) -> TaskSpec:

@@ -18,7 +18,7 @@ from robosuite.models.tasks import ManipulationTask
 from robosuite.utils.mjcf_utils import array_to_string
 from robosuite.utils.placement_samplers import UniformRandomSampler
 
-from flowvla_bench.sim.bddl import TABLE, TaskSpec
+from flowvla_bench.sim.bddl import TABLE, TaskSpec, canonical_table
 from flowvla_bench.sim.objects import ObjectInfo, object_info
 
 TABLE_SIZE = (1.0, 1.2, 0.05)
@@ -72,10 +72,10 @@ class BDDLScene(ManipulationEnv):
     table_top_z = float(TABLE_TOP[2])
 
     def __init__(self, task: TaskSpec, control_freq: int = 20, **kwargs):
-        self.task = task
+        self.task = canonical_table(task)  # LIBERO's room tables are our one main_table
         self.entities = {
             name: Entity(name, cat, object_info(cat), object_info(cat).build(name))
-            for name, cat in {**task.fixtures, **task.objects}.items()
+            for name, cat in {**self.task.fixtures, **self.task.objects}.items()
             if cat != "table"
         }
         super().__init__(
