@@ -100,17 +100,27 @@ def mean_loss(rows, key, first):
 @pytest.fixture(scope="session")
 def stage1_ckpt(synthetic, tmp_path_factory):
     out = tmp_path_factory.mktemp("stage1")
-    return train(args(synthetic, out, stage=1, steps=30)), out
+    return train(args(synthetic, out, stage=1, steps=30, holdout_every=4, val_every=10)), out
 
 
 def test_stage1_lowers_flow_and_frame_loss(stage1_ckpt):
     _, out = stage1_ckpt
-    rows = read_log(out)
+    rows = [r for r in read_log(out) if r["kind"] == "train"]
     assert len(rows) == 30 and {"loss_flow", "loss_frame"} <= set(rows[0])
     assert "loss_action" not in rows[0], "stage 1 has no action loss"
     for key in ("loss", "loss_flow", "loss_frame"):
         first, last = mean_loss(rows, key, True), mean_loss(rows, key, False)
         assert last < 0.8 * first, f"{key} did not fall enough: {first:.3f} -> {last:.3f}"
+
+
+def test_held_out_demos_give_a_validation_loss_that_falls(stage1_ckpt):
+    ckpt, out = stage1_ckpt
+    val = [r for r in read_log(out) if r["kind"] == "val"]
+    assert [r["step"] for r in val] == [10, 20, 30]
+    assert {"loss_flow", "loss_frame"} <= set(val[0])
+    assert val[-1]["loss"] < val[0]["loss"], [r["loss"] for r in val]
+    meta = json.loads((ckpt / "meta.json").read_text())
+    assert meta["val_episodes"] == 2 and meta["episodes"] == 6, "1 of 4 demos per task held out"
 
 
 def test_stage2_from_stage1_lowers_the_action_loss_and_trains_actions_only(

@@ -50,7 +50,8 @@ def cmd_train(args) -> None:
                       out=out, config=args.config, mode=args.mode, seed=args.seed,
                       data_fraction=args.data_fraction, init=Path(init) if init else None,
                       steps=args.steps, batch_size=args.batch_size, save_every=args.save_every,
-                      eval_every=args.eval_every, wrist=args.wrist, proprio=args.proprio,
+                      eval_every=args.eval_every, holdout_every=args.holdout_every,
+                      val_every=args.val_every, wrist=args.wrist, proprio=args.proprio,
                       threads=args.threads, overrides=overrides)
     for name in ("vq", "fast"):
         if not getattr(targs, name).exists():
@@ -94,6 +95,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--save-every", type=int, default=200)
     p.add_argument("--eval-every", type=int, default=0,
                    help="save step_N checkpoints every N steps (stage 2: and evaluate them)")
+    p.add_argument("--holdout-every", type=int, default=0,
+                   help="hold out every n-th demo of each task for a validation loss (0: none)")
+    p.add_argument("--val-every", type=int, default=100, help="validation loss every N steps")
     p.add_argument("--eval-trials", type=int, default=2, help="trials per task per eval")
     p.add_argument("--eval-workers", type=int, default=1)
     p.add_argument("--threads", type=int, default=None,

@@ -95,9 +95,11 @@ def _encode_demo(f, name: str, vq, fast, camera: str, wrist: bool) -> dict[str, 
 
 
 def load_episodes(files: list[Path], vq, fast, camera: str = "agentview", wrist: bool = False,
-                  data_fraction: float = 1.0, tokenizer_key: str | None = None
-                  ) -> list[Episode]:
-    """Tokenised episodes: the first ``ceil(data_fraction * n)`` demos of every file.
+                  data_fraction: float = 1.0, tokenizer_key: str | None = None,
+                  holdout_every: int = 0, split: str = "train") -> list[Episode]:
+    """Tokenised episodes: of every file's demos, every ``holdout_every``-th is held out
+    (``split="val"``); ``split="train"`` keeps the first ``ceil(data_fraction * n)`` of the
+    other ``n``.
 
     ``tokenizer_key`` (the VQ and FAST directories' hashes) enables the code cache;
     ``fast=None`` reads no actions (stage 1 trains on videos without actions)."""
@@ -122,7 +124,10 @@ def load_episodes(files: list[Path], vq, fast, camera: str = "agentview", wrist:
                     save_file(arrays, str(cache))
         finally:
             f.close()
-        for n in names[:math.ceil(data_fraction * len(names))]:
+        held = [n for i, n in enumerate(names)
+                if holdout_every and i % holdout_every == holdout_every - 1]
+        rest = [n for n in names if n not in held]
+        for n in held if split == "val" else rest[:math.ceil(data_fraction * len(rest))]:
             lengths = np.cumsum(arrays[f"{n}/action_lengths"])
             actions = np.split(arrays[f"{n}/action_tokens"], lengths[:-1]) if len(lengths) else []
             episodes.append(Episode(instruction, arrays[f"{n}/frames"], arrays[f"{n}/flows"],

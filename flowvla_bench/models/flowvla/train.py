@@ -61,6 +61,8 @@ class TrainArgs:
     batch_size: int | None = None
     save_every: int = 200
     eval_every: int = 0
+    holdout_every: int = 0  # every n-th demo of each file is held out for validation loss
+    val_every: int = 100  # validation loss every N steps (with holdout_every)
     wrist: bool = False
     proprio: bool = False
     threads: int | None = None  # torch CPU threads (None: torch's default)
@@ -159,11 +161,15 @@ def _train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None) -> Pa
     vq, fast = VQTokenizer.load(args.vq), FASTTokenizer.load(args.fast)
     files = D.data_files(args.data)
     tok_key = checkpoint_hash(Path(args.vq)) + checkpoint_hash(Path(args.fast))
-    episodes = D.load_episodes(files, vq, fast if args.stage == 2 else None, cfg.camera,
-                               cfg.wrist, args.data_fraction, tok_key)
+    episodes, val_episodes = (
+        D.load_episodes(files, vq, fast if args.stage == 2 else None, cfg.camera, cfg.wrist,
+                        args.data_fraction, tok_key, args.holdout_every, split)
+        for split in ("train", "val"))
     vocab = _vocabulary(files, vq, fast, cfg.proprio_bins)
     prange = D.proprio_stats(episodes)
     samples = D.build_samples(episodes, vocab, cfg, args.stage, prange)
+    val_samples = (D.build_samples(val_episodes, vocab, cfg, args.stage, prange)
+                   if val_episodes else [])
     longest = max(len(s) for s in samples)
     if longest > cfg.max_positions:
         raise ValueError(f"samples of {longest} tokens exceed max_positions "
@@ -174,6 +180,7 @@ def _train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None) -> Pa
             "fast_hash": checkpoint_hash(Path(args.fast)), "data": [str(f) for f in files],
             "data_hash": D.data_hash(files), "data_fraction": args.data_fraction,
             "episodes": len(episodes), "samples": len(samples), "seed": args.seed,
+            "val_episodes": len(val_episodes), "val_samples": len(val_samples),
             "config_name": args.config, "params": n_params(model),
             "proprio_q01": prange[0].tolist(), "proprio_q99": prange[1].tolist(),
             "args": {k: str(v) for k, v in asdict(args).items()}, **provenance(), **init_meta}
@@ -240,6 +247,11 @@ def _train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None) -> Pa
             done = step + 1
             if done % args.save_every == 0 or done == cfg.steps:
                 save(last, done, with_optimizer=True)
+            if val_samples and (done % args.val_every == 0 or done == cfg.steps):
+                with open(log_file, "a") as f:
+                    f.write(json.dumps({"kind": "val", "step": done,
+                                        **validation_loss(model, val_samples, cfg, vocab,
+                                                          acc.device)}) + "\n")
             if args.eval_every and done % args.eval_every == 0:
                 ckpt = out / f"step_{done:06d}"
                 save(ckpt, done, with_optimizer=False)
@@ -249,6 +261,28 @@ def _train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None) -> Pa
                         f.write(json.dumps(result) + "\n")
         acc.wait_for_everyone()
     return last
+
+
+@torch.no_grad()
+def validation_loss(model, samples, cfg: FlowVLAConfig, vocab: Vocabulary,
+                    device) -> dict[str, float]:
+    """Mean loss per token kind over (up to 256 of) the held-out samples."""
+    model.eval()
+    totals: dict[str, list[float]] = {}
+    weighted, count = 0.0, 0
+    for i in range(0, min(len(samples), 256), cfg.batch_size):
+        batch = {k: v.to(device) for k, v in
+                 D.collate(samples[i:i + cfg.batch_size], vocab.pad).items()}
+        logits = model(input_ids=batch["ids"], attention_mask=batch["attention_mask"]).logits
+        loss, per_kind = sequence_loss(logits, batch["ids"], batch["weights"], batch["kinds"])
+        n = int((batch["weights"][:, 1:] > 0).sum())
+        weighted, count = weighted + float(loss) * n, count + n
+        for k, (s, c) in per_kind.items():
+            t = totals.setdefault(k, [0.0, 0])
+            t[0], t[1] = t[0] + s, t[1] + c
+    model.train()
+    return {"loss": weighted / max(count, 1),
+            **{f"loss_{k}": s / c for k, (s, c) in totals.items()}}
 
 
 def read_log(out: str | Path) -> list[dict[str, Any]]:
