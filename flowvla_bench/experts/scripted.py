@@ -50,10 +50,10 @@ KNOB_GRIP_ABOVE = 0.025  # m, grip site above a knob's origin: fingertips just c
 DRAWER_OPEN = 0.15  # m a drawer is pulled out (Open reads above 0.06)
 DRAWER_STANDOFF = 0.10  # m in front of a handle, where the gripper lines up
 DRAWER_SWING_Z = 1.1  # m, lowest height at which the gripper turns to point at a cabinet
-DOOR_PUSH_BELOW_TOP = 0.03  # m: the fingertips push here, so the palm clears the top
+DOOR_PUSH_BELOW_TOP = 0.08  # m: fingertips this far below the door's top; the palm pushes
 DOOR_STANDOFF = 0.04  # m off the door's face where the fingertips come down
 DOOR_LEAD = 0.25  # rad the push target runs ahead of the door
-DOOR_PUSH_SPEED = 0.4  # action norm while pushing: faster and the door outruns the fingers
+DOOR_PUSH_SPEED = 0.8  # action norm while pushing: faster and the door outruns the hand
 KNOB_ON, KNOB_OFF = 0.9, 0.0  # rad the knob is turned to (TurnOn reads above 0.5)
 KNOB_TURN_SPEED = 0.3  # rotation action norm while turning: faster and the fingers slip
 # Skills run in this order, whatever the order of the goal facts: open and switch first,
@@ -463,8 +463,8 @@ class Drawer(Skill):
 
 
 class Door(Skill):
-    """Close a hinged door by pushing its outer face with the closed fingertips just below
-    its top edge, following it round; the palm passes over the door and the cabinet."""
+    """Close a hinged door by pushing its outer face with the side of the hand (fingers
+    closed, the hand's long side along the door), following the door round."""
 
     def __init__(self, scene: BDDLScene, owner: str, joint: str):
         super().__init__(scene)
@@ -479,9 +479,9 @@ class Door(Skill):
         top = float((d.xpos[self.body] + d.xmat[self.body].reshape(3, 3) @ (
             panel.pos + [0, 0, panel.size[2]]))[2])
         self.push_z = top - DOOR_PUSH_BELOW_TOP + FINGERTIP_BELOW_SITE
-        # the hand's long side lies along the closed door, so it ends flat to the front
-        along = scene.body_mat(owner)[:, 1]
-        self.yaw = self._gripper_yaw(float(np.arctan2(along[1], along[0])), d.xpos[self.body])
+        # the hand's long side lies along the door and turns with it, so the palm pushes flat
+        self.yaw = self._gripper_yaw(self._door_direction(), d.xpos[self.body])
+        self._turned = self.yaw - (self._door_direction() - np.pi / 2)
         start = self.eef()
         self.travel_z = max(start[2], top + 0.08, self._path_height(
             start[:2], self.contact(0.0, DOOR_STANDOFF)[:2]) + 0.08)
@@ -490,9 +490,11 @@ class Door(Skill):
                   align=False),
             Phase("approach", lambda: np.array([*self.contact(0.0, DOOR_STANDOFF)[:2],
                                                 self.travel_z]), CLOSE, tol=0.01),
-            Phase("descend", lambda: self.contact(0.0, DOOR_STANDOFF), CLOSE, tol=0.006),
+            Phase("descend", lambda: self.contact(0.0, DOOR_STANDOFF + HAND_HALF_WIDTH), CLOSE,
+                  tol=0.006, rot=self.along_door),
             # the target runs ahead of the door, so its error never shrinks: no stall test
-            Phase("push", lambda: self.contact(DOOR_LEAD, 0.0), CLOSE, tol=0.004,
+            Phase("push", lambda: self.contact(DOOR_LEAD, HAND_HALF_WIDTH - 0.01), CLOSE,
+                  tol=0.004, rot=self.along_door,
                   speed=DOOR_PUSH_SPEED, done=lambda: self.angle() < 0.003, max_steps=160),
             Phase("retreat", lambda: self.eef() + [0, 0, 0.06], OPEN, tol=0.02, max_steps=20),
         ]
@@ -500,14 +502,22 @@ class Door(Skill):
     def angle(self) -> float:
         return float(self.scene.mj_data.joint(self.joint).qpos[0])
 
+    def _door_direction(self) -> float:
+        """Heading of the door slab (its local +y) in the world, now."""
+        along = self.scene.mj_data.xmat[self.body].reshape(3, 3)[:, 1]
+        return float(np.arctan2(along[1], along[0]))
+
+    def along_door(self) -> np.ndarray:
+        return self.down(self._door_direction() - np.pi / 2 + self._turned)
+
     def contact(self, lead: float, standoff: float) -> np.ndarray:
-        """Eef target: a point ``standoff`` off the door's outer face, 70% of the way to its
-        free edge, with the door turned a further ``lead`` rad towards closed."""
+        """Eef target: ``standoff`` off the door's outer face, 70% of the way to its free
+        edge, with the door turned a further ``lead`` rad towards closed."""
         d = self.scene.mj_data
         rot = d.xmat[self.body].reshape(3, 3)
         axis = rot @ self.axis_local
         ahead = Rotation.from_rotvec(-min(lead, self.angle() + 0.02) * axis).as_matrix()
-        local = np.array([self.face_x + FINGER_HALF_WIDTH + standoff, 0.7 * self.width, 0.0])
+        local = np.array([self.face_x + standoff, 0.7 * self.width, 0.0])
         point = d.xpos[self.body] + ahead @ rot @ local
         return np.array([point[0], point[1], self.push_z])
 
