@@ -136,9 +136,13 @@ def test_stage2_from_stage1_lowers_the_action_loss_and_trains_actions_only(
     assert meta["vq_hash"] and meta["fast_hash"]
 
 
-def test_no_cot_mode_has_no_flow_in_its_loss(synthetic, tmp_path):
-    train(args(synthetic, tmp_path, stage=1, steps=3, mode="no_cot"))
-    assert "loss_flow" not in read_log(tmp_path)[0]
+@pytest.mark.parametrize("mode,kinds", [("no_cot", {"loss_frame"}),
+                                        ("no_flow_loss", {"loss_frame"}),
+                                        ("grouped", {"loss_frame", "loss_flow"})])
+def test_each_ablation_trains_with_its_own_loss_terms(synthetic, tmp_path, mode, kinds):
+    train(args(synthetic, tmp_path, stage=1, steps=2, mode=mode))
+    row = read_log(tmp_path)[0]
+    assert {k for k in row if k.startswith("loss_")} == kinds, f"mode {mode}"
 
 
 class Killed(Exception):
