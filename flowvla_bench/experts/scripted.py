@@ -49,6 +49,7 @@ COMFORT_REACH = 0.55  # m from the robot base, in the horizontal plane
 KNOB_GRIP_ABOVE = 0.025  # m, grip site above a knob's origin: fingertips just clear its base
 DRAWER_OPEN = 0.15  # m a drawer is pulled out (Open reads above 0.06)
 DRAWER_STANDOFF = 0.10  # m in front of a handle, where the gripper lines up
+DRAWER_TILT = np.deg2rad(30)  # below level, for the gripper opening a drawer
 DRAWER_SWING_Z = 1.1  # m, lowest height at which the gripper turns to point at a cabinet
 DOOR_PUSH_BELOW_TOP = 0.08  # m: fingertips this far below the door's top; the palm pushes
 DOOR_STANDOFF = 0.04  # m off the door's face where the fingertips come down
@@ -313,7 +314,7 @@ class PickPlace(Skill):
         model = self.scene.entity(self.obj).model
         radius = float(min(model.total_size[:2]) if hasattr(model, "total_size")
                        else model.horizontal_radius) + 0.008
-        inner = 0.75 * frame.half  # a margin for placement error: the centre must stay in
+        inner = np.maximum(frame.half - 0.01, 0.0)  # 1 cm for placement error
         grid = [np.array([x, y]) for x in np.linspace(-inner[0], inner[0], 5)
                 for y in np.linspace(-inner[1], inner[1], 5)]
         # the whole disc, in 4 mm steps along 8 spokes: a drawer's 6 mm wall must not slip
@@ -400,7 +401,9 @@ class Drawer(Skill):
         self.site = scene.mj_model.site(f"{owner}_{scene.entity(owner).info.handles[joint]}").id
         front = scene.body_mat(owner)[:, 0]  # fixtures face local +x
         self.n = np.array([front[0], front[1], 0.0]) / np.linalg.norm(front[:2])
-        self.rot_fwd = self._pointing(-self.n)
+        # opening tilts the gripper down a little (level, the Panda's wrist joint 6 sits at its
+        # limit after the pull); pushing a drawer shut works best level
+        self.rot_fwd = self._pointing(-self.n, DRAWER_TILT if open_it else 0.0)
         # turn first while still pointing down, so that the swing to point at the cabinet
         # is a plain pitch about the finger axis (a compound turn makes the arm flail)
         across = self.rot_fwd[:, 0]
@@ -442,7 +445,7 @@ class Drawer(Skill):
             Phase("back", lambda: np.array([*pre()[:2], self.handle()[2]]), OPEN, tol=0.03,
                   rot=fwd, max_steps=30),
             Phase("lift", lambda: np.array([*pre()[:2], self.handle()[2] + 0.08]), OPEN,
-                  tol=0.03, max_steps=40),  # back to pointing down, at the first yaw
+                  tol=0.03, max_steps=20),  # turning back down; the next skill finishes it
         ]
 
     def handle(self) -> np.ndarray:
@@ -451,15 +454,16 @@ class Drawer(Skill):
     def qpos(self) -> float:
         return float(self.scene.mj_data.joint(self.joint).qpos[0])
 
-    def _pointing(self, d: np.ndarray) -> np.ndarray:
-        """Gripper pointing along horizontal ``d``, fingers closing horizontally: of the two
-        such rolls, the one nearer the current finger axis."""
+    def _pointing(self, d: np.ndarray, tilt: float) -> np.ndarray:
+        """Gripper pointing along horizontal ``d`` tilted ``tilt`` rad down, fingers closing
+        horizontally: of the two such rolls, the one nearer the current finger axis."""
         robot = self.scene.robots[0]
         current = self.scene.mj_data.site_xmat[robot.eef_site_id["right"]].reshape(3, 3)
         across = np.array([-d[1], d[0], 0.0])
         if across @ current[:, 0] < 0:
             across = -across
-        return np.column_stack([across, np.cross(d, across), d])
+        approach = np.cos(tilt) * d + np.sin(tilt) * np.array([0.0, 0.0, -1.0])
+        return np.column_stack([across, np.cross(approach, across), approach])
 
 
 class Door(Skill):
