@@ -1,6 +1,6 @@
 """Groceries of the LiberoObject scenes, and the basket they go into.
 
-Each item is a stack of primitives built from its bottom up (``_stacked``), so its body
+Each item is a stack of primitives built from its bottom up (``primitives.stacked``), so its body
 frame sits at the centre of its bounding box as the engine expects. Items differ in colour,
 in proportions (a can, a jar, three bottles, two cartons, three boxes) and in label pattern:
 labels are thin bands or patches standing 0.5-1 mm proud of the body. Every item is at most
@@ -12,13 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 from robosuite.models.objects import MujocoObject
-from scipy.spatial.transform import Rotation
 
-from flowvla_bench.sim.objects.primitives import (
-    GRIP_FRICTION,
-    ObjectInfo,
-    RoundCompositeObject,
-)
+from flowvla_bench.sim.objects.primitives import ObjectInfo, box, cyl, stacked
 
 WHITE = (0.95, 0.95, 0.93, 1)
 LABEL = 0.0008  # m a label stands proud of the surface under it
@@ -33,83 +28,16 @@ BASKET_LIP = 0.022
 BASKET_REGION_MARGIN = 0.01
 
 
-def _half_extents(g: dict) -> np.ndarray:
-    """Axis-aligned half extents of a geom about its own centre."""
-    if g["type"] == "cylinder":  # always upright here
-        r, h = g["size"]
-        return np.array([r, r, h])
-    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
-    corners = corners * np.asarray(g["size"])
-    if g.get("quat") is not None:
-        w, x, y, z = g["quat"]
-        corners = Rotation.from_quat([x, y, z, w]).apply(corners)
-    return np.abs(corners).max(axis=0)
-
-
-def _stacked(name: str, geoms: list[dict], density: float, round_: bool,
-             sites: list[dict] | None = None) -> MujocoObject:
-    """A free-jointed composite from geoms whose ``pos`` is measured from the bottom centre.
-
-    The geoms are shifted so the body frame is the bounding box centre; ``sites`` (also
-    from the bottom centre) shift with them.
-    """
-    lo = np.min([np.asarray(g["pos"]) - _half_extents(g) for g in geoms], axis=0)
-    hi = np.max([np.asarray(g["pos"]) + _half_extents(g) for g in geoms], axis=0)
-    half = np.maximum(np.abs(lo), np.abs(hi))
-    half[2] = (hi[2] - lo[2]) / 2
-    shift = np.array([0.0, 0.0, lo[2] + half[2]])
-    site_specs = []
-    for s in sites or []:
-        spec = dict(s)
-        spec["pos"] = " ".join(f"{v:.6g}" for v in np.asarray(s["pos"]) - shift)
-        spec["size"] = " ".join(f"{v:.6g}" for v in s["size"])
-        site_specs.append(spec)
-    obj = RoundCompositeObject(
-        name=name,
-        total_size=tuple(half),
-        geom_types=[g["type"] for g in geoms],
-        geom_sizes=[g["size"] for g in geoms],
-        geom_locations=[tuple(np.asarray(g["pos"]) - shift) for g in geoms],
-        geom_quats=[g.get("quat") for g in geoms],
-        geom_names=[g["name"] for g in geoms],
-        geom_rgbas=[g["rgba"] for g in geoms],
-        geom_frictions=[GRIP_FRICTION] * len(geoms),
-        geom_condims=[4] * len(geoms),
-        density=density,
-        solref=(0.01, 1.0),
-        solimp=(0.95, 0.99, 0.001),
-        locations_relative_to_center=True,
-        sites=site_specs,
-    )
-    obj.round = round_
-    return obj
-
-
-def _cyl(name: str, r: float, z0: float, h: float, rgba) -> dict:
-    """An upright cylinder from height ``z0`` to ``z0 + h`` above the bottom."""
-    return dict(type="cylinder", size=(r, h / 2), pos=(0, 0, z0 + h / 2), rgba=rgba, name=name)
-
-
-def _box(name: str, half, z0: float, rgba, xy=(0.0, 0.0), quat=None) -> dict:
-    """A box whose bottom is at height ``z0`` (for an unrotated box)."""
-    g = dict(type="box", size=tuple(half), pos=(xy[0], xy[1], z0 + half[2]), rgba=rgba,
-             name=name)
-    if quat is not None:
-        g["quat"] = quat
-    return g
-
-
-# ----------------------------------------------------------------------- cans and jars
 def alphabet_soup(name: str) -> MujocoObject:
     """A tall soup can, 5.6 cm across and 10 cm tall: red upper label, white lower label,
     a thin gold stripe between them, tin rims."""
     r, h = 0.028, 0.10
     tin, red, gold = (0.7, 0.7, 0.72, 1), (0.78, 0.1, 0.1, 1), (0.85, 0.7, 0.2, 1)
-    return _stacked(name, [
-        _cyl("body", r, 0.0, h, tin),
-        _cyl("label_white", r + LABEL, 0.006, 0.04, WHITE),
-        _cyl("label_gold", r + LABEL, 0.046, 0.006, gold),
-        _cyl("label_red", r + LABEL, 0.052, 0.042, red),
+    return stacked(name, [
+        cyl("body", r, 0.0, h, tin),
+        cyl("label_white", r + LABEL, 0.006, 0.04, WHITE),
+        cyl("label_gold", r + LABEL, 0.046, 0.006, gold),
+        cyl("label_red", r + LABEL, 0.052, 0.042, red),
     ], density=450, round_=True)
 
 
@@ -118,12 +46,12 @@ def tomato_sauce(name: str) -> MujocoObject:
     label band with a green stripe, a green metal lid."""
     r, h = 0.030, 0.072
     sauce, cream, green = (0.55, 0.07, 0.04, 1), (0.95, 0.88, 0.66, 1), (0.12, 0.45, 0.18, 1)
-    return _stacked(name, [
-        _cyl("body", r, 0.0, h, sauce),
-        _cyl("label", r + LABEL, 0.018, 0.032, cream),
-        _cyl("label_stripe", r + 2 * LABEL, 0.03, 0.006, green),
-        _cyl("neck", 0.025, h, 0.004, sauce),
-        _cyl("lid", 0.027, h + 0.004, 0.01, green),
+    return stacked(name, [
+        cyl("body", r, 0.0, h, sauce),
+        cyl("label", r + LABEL, 0.018, 0.032, cream),
+        cyl("label_stripe", r + 2 * LABEL, 0.03, 0.006, green),
+        cyl("neck", 0.025, h, 0.004, sauce),
+        cyl("lid", 0.027, h + 0.004, 0.01, green),
     ], density=500, round_=True)
 
 
@@ -133,12 +61,12 @@ def ketchup(name: str) -> MujocoObject:
     stripe, a short shoulder and a white cap."""
     r, h = 0.026, 0.11
     red, green = (0.8, 0.06, 0.04, 1), (0.2, 0.55, 0.25, 1)
-    return _stacked(name, [
-        _cyl("body", r, 0.0, h, red),
-        _cyl("label", r + LABEL, 0.035, 0.04, WHITE),
-        _cyl("label_stripe", r + 2 * LABEL, 0.05, 0.008, green),
-        _cyl("shoulder", 0.018, h, 0.012, red),
-        _cyl("cap", 0.012, h + 0.012, 0.012, WHITE),
+    return stacked(name, [
+        cyl("body", r, 0.0, h, red),
+        cyl("label", r + LABEL, 0.035, 0.04, WHITE),
+        cyl("label_stripe", r + 2 * LABEL, 0.05, 0.008, green),
+        cyl("shoulder", 0.018, h, 0.012, red),
+        cyl("cap", 0.012, h + 0.012, 0.012, WHITE),
     ], density=400, round_=True)
 
 
@@ -147,12 +75,12 @@ def bbq_sauce(name: str) -> MujocoObject:
     black stripe, a short neck and a black cap."""
     r, h = 0.030, 0.095
     brown, orange, black = (0.28, 0.12, 0.05, 1), (0.95, 0.5, 0.1, 1), (0.05, 0.05, 0.05, 1)
-    return _stacked(name, [
-        _cyl("body", r, 0.0, h, brown),
-        _cyl("label", r + LABEL, 0.02, 0.045, orange),
-        _cyl("label_stripe", r + 2 * LABEL, 0.036, 0.01, black),
-        _cyl("neck", 0.015, h, 0.012, brown),
-        _cyl("cap", 0.017, h + 0.012, 0.012, black),
+    return stacked(name, [
+        cyl("body", r, 0.0, h, brown),
+        cyl("label", r + LABEL, 0.02, 0.045, orange),
+        cyl("label_stripe", r + 2 * LABEL, 0.036, 0.01, black),
+        cyl("neck", 0.015, h, 0.012, brown),
+        cyl("cap", 0.017, h + 0.012, 0.012, black),
     ], density=400, round_=True)
 
 
@@ -161,13 +89,13 @@ def salad_dressing(name: str) -> MujocoObject:
     label with two green stripes, a short neck and a green cap."""
     r, h = 0.024, 0.13
     dressing, green = (0.93, 0.85, 0.5, 1), (0.15, 0.5, 0.2, 1)
-    return _stacked(name, [
-        _cyl("body", r, 0.0, h, dressing),
-        _cyl("label", r + LABEL, 0.03, 0.05, WHITE),
-        _cyl("label_stripe_low", r + 2 * LABEL, 0.038, 0.005, green),
-        _cyl("label_stripe_high", r + 2 * LABEL, 0.067, 0.005, green),
-        _cyl("neck", 0.014, h, 0.01, dressing),
-        _cyl("cap", 0.015, h + 0.01, 0.012, green),
+    return stacked(name, [
+        cyl("body", r, 0.0, h, dressing),
+        cyl("label", r + LABEL, 0.03, 0.05, WHITE),
+        cyl("label_stripe_low", r + 2 * LABEL, 0.038, 0.005, green),
+        cyl("label_stripe_high", r + 2 * LABEL, 0.067, 0.005, green),
+        cyl("neck", 0.014, h, 0.01, dressing),
+        cyl("cap", 0.015, h + 0.01, 0.012, green),
     ], density=400, round_=True)
 
 
@@ -180,12 +108,12 @@ def milk(name: str) -> MujocoObject:
     blue = (0.15, 0.35, 0.8, 1)
     gable = np.sqrt(0.5) * a  # a square rotated 45 deg about x whose diagonal spans the top
     q = (np.cos(np.pi / 8), np.sin(np.pi / 8), 0.0, 0.0)
-    return _stacked(name, [
-        _box("body", (a, a, h / 2), 0.0, WHITE),
-        _box("label", (a + LABEL, a + LABEL, 0.018), 0.04, blue),
-        _box("gable", (a, gable, gable), h - gable, WHITE, quat=q),
-        _box("gable_stripe", (0.008, gable + LABEL, gable + LABEL), h - gable, blue, quat=q),
-        _box("fin", (a, 0.002, 0.005), h + a - 0.004, WHITE),
+    return stacked(name, [
+        box("body", (a, a, h / 2), 0.0, WHITE),
+        box("label", (a + LABEL, a + LABEL, 0.018), 0.04, blue),
+        box("gable", (a, gable, gable), h - gable, WHITE, quat=q),
+        box("gable_stripe", (0.008, gable + LABEL, gable + LABEL), h - gable, blue, quat=q),
+        box("fin", (a, 0.002, 0.005), h + a - 0.004, WHITE),
     ], density=350, round_=False)
 
 
@@ -194,11 +122,11 @@ def orange_juice(name: str) -> MujocoObject:
     stripe, a white band near the top and a white screw cap."""
     a, h = 0.027, 0.145
     orange, green = (0.98, 0.55, 0.05, 1), (0.2, 0.6, 0.15, 1)
-    return _stacked(name, [
-        _box("body", (a, a, h / 2), 0.0, orange),
-        _box("label_stripe", (a + LABEL, a + LABEL, 0.005), 0.05, green),
-        _box("label_band", (a + LABEL, a + LABEL, 0.008), 0.115, WHITE),
-        _cyl("cap", 0.011, h, 0.012, WHITE),
+    return stacked(name, [
+        box("body", (a, a, h / 2), 0.0, orange),
+        box("label_stripe", (a + LABEL, a + LABEL, 0.005), 0.05, green),
+        box("label_band", (a + LABEL, a + LABEL, 0.008), 0.115, WHITE),
+        cyl("cap", 0.011, h, 0.012, WHITE),
     ], density=300, round_=False)
 
 
@@ -208,10 +136,10 @@ def cream_cheese(name: str) -> MujocoObject:
     wrapped across its middle and a white stripe on the band."""
     half = (0.027, 0.04, 0.018)
     silver, blue = (0.78, 0.8, 0.84, 1), (0.1, 0.25, 0.65, 1)
-    return _stacked(name, [
-        _box("body", half, 0.0, silver),
-        _box("label", (half[0] + LABEL, 0.018, half[2] + LABEL), -LABEL, blue),
-        _box("label_stripe", (0.012, 0.006, 0.0005), 2 * half[2] + LABEL, WHITE),
+    return stacked(name, [
+        box("body", half, 0.0, silver),
+        box("label", (half[0] + LABEL, 0.018, half[2] + LABEL), -LABEL, blue),
+        box("label_stripe", (0.012, 0.006, 0.0005), 2 * half[2] + LABEL, WHITE),
     ], density=350, round_=False)
 
 
@@ -221,11 +149,11 @@ def butter(name: str) -> MujocoObject:
     half = (0.025, 0.06, 0.018)
     yellow, red = (0.98, 0.88, 0.45, 1), (0.75, 0.12, 0.1, 1)
     band = (half[0] + LABEL, 0.006, half[2] + LABEL)
-    return _stacked(name, [
-        _box("body", half, 0.0, yellow),
-        _box("label_end_a", band, -LABEL, red, xy=(0.0, 0.045)),
-        _box("label_end_b", band, -LABEL, red, xy=(0.0, -0.045)),
-        _box("label_panel", (0.015, 0.025, 0.0005), 2 * half[2], WHITE),
+    return stacked(name, [
+        box("body", half, 0.0, yellow),
+        box("label_end_a", band, -LABEL, red, xy=(0.0, 0.045)),
+        box("label_end_b", band, -LABEL, red, xy=(0.0, -0.045)),
+        box("label_panel", (0.015, 0.025, 0.0005), 2 * half[2], WHITE),
     ], density=350, round_=False)
 
 
@@ -234,10 +162,10 @@ def chocolate_pudding(name: str) -> MujocoObject:
     white stripe across its faces."""
     half = (0.023, 0.035, 0.0425)
     brown, cream = (0.33, 0.18, 0.08, 1), (0.95, 0.85, 0.65, 1)
-    return _stacked(name, [
-        _box("body", half, 0.0, brown),
-        _box("label_band", (half[0] + LABEL, half[1] + LABEL, 0.012), 0.06, cream),
-        _box("label_stripe", (half[0] + LABEL, half[1] + LABEL, 0.003), 0.025, WHITE),
+    return stacked(name, [
+        box("body", half, 0.0, brown),
+        box("label_band", (half[0] + LABEL, half[1] + LABEL, 0.012), 0.06, cream),
+        box("label_stripe", (half[0] + LABEL, half[1] + LABEL, 0.003), 0.025, WHITE),
     ], density=350, round_=False)
 
 
@@ -250,28 +178,28 @@ def basket(name: str) -> MujocoObject:
     t, wh, ft, lip = BASKET_WALL_T, BASKET_WALL_H, BASKET_FLOOR_T, BASKET_LIP
     wicker, weave, rim = (0.74, 0.56, 0.33, 1), (0.52, 0.36, 0.2, 1), (0.6, 0.43, 0.25, 1)
     ox, oy = ix + t, iy + t
-    geoms = [_box("floor", (ox, oy, ft / 2), 0.0, wicker)]
+    geoms = [box("floor", (ox, oy, ft / 2), 0.0, wicker)]
     walls = {"x": ((t / 2, oy, wh / 2), (ix + t / 2, 0.0)),
              "y": ((ix, t / 2, wh / 2), (0.0, iy + t / 2))}
     for axis, (half, (px, py)) in walls.items():
         for sign, side in ((1, "pos"), (-1, "neg")):
             xy = (sign * px, sign * py)
-            geoms.append(_box(f"wall_{axis}_{side}", half, ft, wicker, xy=xy))
+            geoms.append(box(f"wall_{axis}_{side}", half, ft, wicker, xy=xy))
             # a band standing proud on the outside face only, so the inside stays smooth
             out = np.array([sign * (t / 2 + LABEL / 2), 0.0] if axis == "x"
                            else [0.0, sign * (t / 2 + LABEL / 2)])
             band = ((LABEL / 2, oy, 0.006) if axis == "x" else (ix, LABEL / 2, 0.006))
             for k, z in enumerate((0.012, 0.032)):
-                geoms.append(_box(f"weave_{axis}_{side}{k}", band, ft + z, weave,
+                geoms.append(box(f"weave_{axis}_{side}{k}", band, ft + z, weave,
                                   xy=tuple(np.array(xy) + out)))
             # the lip runs from the inner face outwards
             lip_xy = ((sign * (ix + lip / 2), 0.0) if axis == "x" else (0.0, sign * (iy + lip / 2)))
             lip_half = ((lip / 2, iy + lip, 0.003) if axis == "x" else (ix + lip, lip / 2, 0.003))
-            geoms.append(_box(f"rim_{axis}_{side}", lip_half, ft + wh - 0.006, rim, xy=lip_xy))
+            geoms.append(box(f"rim_{axis}_{side}", lip_half, ft + wh - 0.006, rim, xy=lip_xy))
     site = dict(name="contain_region", type="box", rgba="0 0 0 0",
                 pos=(0.0, 0.0, ft),
                 size=(ix - BASKET_REGION_MARGIN, iy - BASKET_REGION_MARGIN, 0.001))
-    return _stacked(name, geoms, density=900, round_=False, sites=[site])
+    return stacked(name, geoms, density=900, round_=False, sites=[site])
 
 
 # Body grasps close 3.5 cm below an item's top: the palm is 3 cm above the grip point, so

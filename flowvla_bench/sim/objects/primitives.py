@@ -64,8 +64,10 @@ class RoundCompositeObject(CompositeObject):
 
 
 def composite(name: str, half_size, geoms: list[dict], density: float = 400.0,
-               round: bool = True) -> CompositeObject:
-    """A free-jointed rigid object from a list of geom dicts (positions relative to centre)."""
+               round: bool = True, sites: list[dict] | None = None) -> CompositeObject:
+    """A free-jointed rigid object from a list of geom dicts (positions relative to centre);
+    ``sites`` are named sites (regions), and a geom dict with ``visual=True`` does not
+    collide."""
     obj = RoundCompositeObject(
         name=name,
         total_size=half_size,
@@ -81,6 +83,8 @@ def composite(name: str, half_size, geoms: list[dict], density: float = 400.0,
         solref=(0.01, 1.0),
         solimp=(0.95, 0.99, 0.001),
         locations_relative_to_center=True,
+        sites=sites,
+        obj_types=["visual" if g.get("visual") else "all" for g in geoms],
     )
     obj.round = round
     return obj
@@ -127,25 +131,8 @@ def stacked(name: str, geoms: list[dict], density: float, round_: bool,
         spec["pos"] = " ".join(f"{v:.6g}" for v in np.asarray(s["pos"]) - shift)
         spec["size"] = " ".join(f"{v:.6g}" for v in s["size"])
         site_specs.append(spec)
-    obj = RoundCompositeObject(
-        name=name,
-        total_size=tuple(half),
-        geom_types=[g["type"] for g in geoms],
-        geom_sizes=[g["size"] for g in geoms],
-        geom_locations=[tuple(np.asarray(g["pos"]) - shift) for g in geoms],
-        geom_quats=[g.get("quat") for g in geoms],
-        geom_names=[g["name"] for g in geoms],
-        geom_rgbas=[g["rgba"] for g in geoms],
-        geom_frictions=[GRIP_FRICTION] * len(geoms),
-        geom_condims=[4] * len(geoms),
-        density=density,
-        solref=(0.01, 1.0),
-        solimp=(0.95, 0.99, 0.001),
-        locations_relative_to_center=True,
-        sites=site_specs,
-    )
-    obj.round = round_
-    return obj
+    located = [dict(g, pos=tuple(np.asarray(g["pos"]) - shift)) for g in geoms]
+    return composite(name, tuple(half), located, density, round=round_, sites=site_specs)
 
 
 def cyl(name: str, r: float, z0: float, h: float, rgba) -> dict:

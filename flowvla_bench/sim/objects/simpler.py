@@ -15,35 +15,9 @@ from collections.abc import Callable
 import numpy as np
 from robosuite.models.objects import MujocoObject
 
-from flowvla_bench.sim.objects.primitives import GRIP_FRICTION, ObjectInfo, RoundCompositeObject
+from flowvla_bench.sim.objects.primitives import ObjectInfo, composite
 
 _ALONG_Y = (np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0)  # cylinder axis z -> y
-
-
-def _composite(name: str, half_size, geoms: list[dict], density: float = 400.0,
-               sites: list[dict] | None = None) -> MujocoObject:
-    """Like ``primitives.composite`` (same contact settings), plus named sites (regions)
-    and visual-only geoms (``visual=True`` in a geom dict)."""
-    obj = RoundCompositeObject(
-        name=name,
-        total_size=half_size,
-        geom_types=[g["type"] for g in geoms],
-        geom_sizes=[g["size"] for g in geoms],
-        geom_locations=[g["pos"] for g in geoms],
-        geom_quats=[g.get("quat") for g in geoms],
-        geom_names=[g["name"] for g in geoms],
-        geom_rgbas=[g["rgba"] for g in geoms],
-        geom_frictions=[GRIP_FRICTION] * len(geoms),
-        geom_condims=[4] * len(geoms),
-        density=density,
-        solref=(0.01, 1.0),
-        solimp=(0.95, 0.99, 0.001),
-        locations_relative_to_center=True,
-        sites=sites,
-        obj_types=["visual" if g.get("visual") else "all" for g in geoms],
-    )
-    obj.round = False
-    return obj
 
 
 def spoon(name: str) -> MujocoObject:
@@ -56,7 +30,7 @@ def spoon(name: str) -> MujocoObject:
         dict(type="ellipsoid", size=(0.02, 0.027, 0.006), pos=(0, 0.048, 0), rgba=steel,
              name="bowl"),
     ]
-    return _composite(name, half, geoms, density=1200)
+    return composite(name, half, geoms, density=1200, round=False)
 
 
 def towel(name: str) -> MujocoObject:
@@ -66,7 +40,7 @@ def towel(name: str) -> MujocoObject:
     geoms += [dict(type="box", size=(0.0795, 0.005, 0.0002), pos=(0, y, half[2]),
                    rgba=(0.93, 0.93, 0.9, 1), name=f"stripe{i}", visual=True)
               for i, y in enumerate((-0.04, 0.04))]
-    return _composite(name, half, geoms, density=300)
+    return composite(name, half, geoms, density=300, round=False)
 
 
 def carrot(name: str) -> MujocoObject:
@@ -82,7 +56,7 @@ def carrot(name: str) -> MujocoObject:
         dict(type="box", size=(0.012, 0.014, 0.004), pos=(0, 0.068, -0.002), rgba=green,
              name="leaves"),
     ]
-    return _composite(name, (0.018, 0.082, half_h), geoms, density=500)
+    return composite(name, (0.018, 0.082, half_h), geoms, density=500, round=False)
 
 
 def eggplant(name: str) -> MujocoObject:
@@ -99,14 +73,14 @@ def eggplant(name: str) -> MujocoObject:
         dict(type="cylinder", size=(0.004, 0.012), pos=(0, 0.098 + dy, -half_h + 0.016),
              quat=_ALONG_Y, rgba=green, name="stem"),
     ]
-    return _composite(name, (0.028, 0.083, half_h), geoms, density=350)
+    return composite(name, (0.028, 0.083, half_h), geoms, density=350, round=False)
 
 
 def _block(half: float, rgba) -> Callable[[str], MujocoObject]:
     def build(name: str) -> MujocoObject:
-        return _composite(name, (half, half, half),
-                          [dict(type="box", size=(half, half, half), pos=(0, 0, 0), rgba=rgba,
-                                name="body")], density=300)
+        return composite(name, (half, half, half),
+                         [dict(type="box", size=(half, half, half), pos=(0, 0, 0), rgba=rgba,
+                               name="body")], density=300, round=False)
     return build
 
 
@@ -131,7 +105,7 @@ def yellow_basket(name: str) -> MujocoObject:
     inner = (hx - 2 * w - 0.005, hy - 2 * w - 0.005)
     sites = [dict(name="contain_region", type="box", pos=f"0 0 {-hz + BASKET_FLOOR}",
                   size=f"{inner[0]} {inner[1]} 0.001", rgba="0 0 0 0")]
-    return _composite(name, BASKET_HALF, geoms, density=400, sites=sites)
+    return composite(name, BASKET_HALF, geoms, density=400, sites=sites, round=False)
 
 
 CATEGORIES = {
