@@ -21,11 +21,17 @@ def wheel(tmp_path_factory):
 
 def test_wheel_ships_tasks_states_assets_and_agents(wheel):
     names = zipfile.ZipFile(wheel).namelist()
-    assert sum(n.startswith("flowvla_bench/tasks/libero_spatial/") and n.endswith(".bddl")
-               for n in names) == 10
-    assert sum(n.endswith(".init.npz") for n in names) == 10
-    assert "flowvla_bench/sim/assets/wooden_cabinet.xml" in names
+    for suite in ("libero_spatial", "libero_object", "libero_goal", "libero_long"):
+        tasks = [n for n in names if n.startswith(f"flowvla_bench/tasks/{suite}/")]
+        assert sum(n.endswith(".bddl") for n in tasks) == 10, suite
+        assert sum(n.endswith(".init.npz") for n in tasks) == 10, suite
+    bddl = {n[:-5] for n in names if n.endswith(".bddl")}
+    states = {n[:-9] for n in names if n.endswith(".init.npz")}
+    assert bddl == states, "every shipped task has its fixed initial states"
+    for asset in ("wooden_cabinet", "flat_stove", "wine_rack", "microwave"):
+        assert f"flowvla_bench/sim/assets/{asset}.xml" in names
     assert "flowvla_bench/agents/__init__.py" in names
+    assert "flowvla_bench/agents/scripted.toml" in names
 
 
 def test_installed_copy_finds_tasks_from_another_directory(wheel, tmp_path):
