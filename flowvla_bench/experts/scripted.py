@@ -330,9 +330,13 @@ class PickPlace(Skill):
                                        top=frame.pos[2] + FREE_SPOT_HEADROOM) < floor
                        for q in disc)
 
-        start = frame.rot.T @ (self.scene.body_pos(self.obj) - frame.pos)
+        # under a roof the hand needs the middle of the enclosure; in the open, the spot
+        # nearest where the object comes from
+        covered = self._surface_z(frame.pos[:2]) > frame.pos[2] + FREE_SPOT_HEADROOM
+        start = np.zeros(2) if covered else (
+            frame.rot.T @ (self.scene.body_pos(self.obj) - frame.pos))[:2]
         free = [p for p in grid if clear(p)]
-        return min(free, key=lambda p: np.linalg.norm(p - start[:2])) if free else np.zeros(2)
+        return min(free, key=lambda p: np.linalg.norm(p - start)) if free else np.zeros(2)
 
     def _place_target(self, stage: str) -> np.ndarray:
         """Where the eef must be for the held object to be at ``stage``: ``above`` the target
