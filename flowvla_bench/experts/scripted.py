@@ -314,7 +314,8 @@ class PickPlace(Skill):
         model = self.scene.entity(self.obj).model
         radius = float(min(model.total_size[:2]) if hasattr(model, "total_size")
                        else model.horizontal_radius) + 0.008
-        inner = np.maximum(frame.half - 0.01, 0.0)  # 1 cm for placement error
+        # a margin for placement error: 1 cm, or a quarter of a small region
+        inner = np.maximum(frame.half - 0.01, 0.75 * frame.half)
         grid = [np.array([x, y]) for x in np.linspace(-inner[0], inner[0], 5)
                 for y in np.linspace(-inner[1], inner[1], 5)]
         # the whole disc, in 4 mm steps along 8 spokes: a drawer's 6 mm wall must not slip
