@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import logging
 import os
 import sys
-from pathlib import Path
 
 # Each layer adds its subcommands with ``add_commands(subparsers)``.
 COMMAND_MODULES: tuple[str, ...] = ("flowvla_bench.harness.commands", "flowvla_bench.data.commands",
@@ -53,7 +51,7 @@ def cmd_init_states(args) -> None:
 
 def cmd_expert(args) -> None:
     from flowvla_bench.envs.suites import get_suite
-    from flowvla_bench.experts.evaluate import evaluate_experts, success_table
+    from flowvla_bench.experts.evaluate import evaluate_experts, report
 
     suite = get_suite(args.suite)
     tasks = _tasks(args.tasks, len(suite.task_files))
@@ -61,21 +59,9 @@ def cmd_expert(args) -> None:
     if not 1 <= trials <= suite.init_states_per_task:
         raise SystemExit(f"error: --trials must be in 1..{suite.init_states_per_task} for "
                          f"{suite.name}, got {trials}")
-    args.trials = trials
     results = evaluate_experts(suite.name, tasks, trials, args.workers)
-    from flowvla_bench.provenance import provenance
-
-    prov = provenance()
-    for r in results:
-        r.update(prov)
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        with open(args.out, "w") as f:
-            f.writelines(json.dumps(r) + "\n" for r in results)
-    command = "flowvla-bench " + " ".join(sys.argv[1:])
-    print(f"\nScripted expert on {suite.name}, init states 0..{args.trials - 1} per task "
-          f"(`{command}`, flowvla-bench {prov['version']}, git {prov['git_sha']})\n")
-    print(success_table(results))
+    report(results, f"Scripted expert on {suite.name}, init states 0..{trials - 1} per task",
+           args.out)
 
 
 def main(argv: list[str] | None = None) -> None:

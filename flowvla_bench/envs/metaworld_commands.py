@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import json
 import os
-import sys
 import time
 import warnings
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
@@ -75,21 +72,12 @@ def _tasks(arg: str) -> list[str]:
 
 
 def cmd_metaworld_experts(args) -> None:
-    from flowvla_bench.experts.evaluate import success_table
-    from flowvla_bench.provenance import provenance
+
+    from flowvla_bench.experts.evaluate import report
 
     results = evaluate_metaworld_experts(_tasks(args.tasks), args.episodes, args.workers)
-    prov = provenance()
-    for r in results:
-        r.update(prov)
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        with open(args.out, "w") as f:
-            f.writelines(json.dumps(r) + "\n" for r in results)
-    command = "flowvla-bench " + " ".join(sys.argv[1:])
-    print(f"\nMeta-World scripted policies, init states 0..{args.episodes - 1} per task "
-          f"(`{command}`, flowvla-bench {prov['version']}, git {prov['git_sha']})\n")
-    print(success_table(results))
+    report(results, f"Meta-World scripted policies, init states 0..{args.episodes - 1} per task",
+           args.out)
 
 
 def add_commands(subparsers) -> None:

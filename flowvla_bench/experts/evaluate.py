@@ -88,3 +88,24 @@ def success_table(results: list[dict]) -> str:
     lo, hi = wilson(k, n)
     rows.append(f"| **all** | **{k / n:.1%}** | [{lo:.1%}, {hi:.1%}] | {n} | | |")
     return "\n".join(rows)
+
+
+def report(results: list[dict], title: str, out: str | None) -> None:
+    """Stamp records with provenance, write them as JSONL to ``out`` if given, and print
+    ``title`` with the command, version and git sha above the success table."""
+    import json
+    import sys
+    from pathlib import Path
+
+    from flowvla_bench.provenance import provenance
+
+    prov = provenance()
+    for r in results:
+        r.update(prov)
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        with open(out, "w") as f:
+            f.writelines(json.dumps(r) + "\n" for r in results)
+    command = "flowvla-bench " + " ".join(sys.argv[1:])
+    print(f"\n{title} (`{command}`, flowvla-bench {prov['version']}, git {prov['git_sha']})\n")
+    print(success_table(results))

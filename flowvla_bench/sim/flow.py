@@ -127,7 +127,7 @@ def exact_flow(f0: CameraFrame, f1: CameraFrame) -> tuple[np.ndarray, np.ndarray
     h, w = f0.shape
     drawn = f0.body >= 0
     points = backproject(f0)
-    points[~drawn] = 0.0  # placeholder, masked out below
+    points[~drawn] = 0.0  # background has no 3D point; its flow is masked invalid below
     moved = move_with_bodies(points, f0.body, f0, f1)
     px0, _ = project(points, f0.cam_pos, f0.cam_mat, f0.fovy, h, w)
     px1, z1 = project(moved, f1.cam_pos, f1.cam_mat, f1.fovy, h, w)

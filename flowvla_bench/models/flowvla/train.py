@@ -4,7 +4,7 @@ Runs unchanged as ``python -m``/CLI on one CPU or under ``accelerate launch`` on
 every process draws the same seeded batch indices per step and takes its own slice, so a
 resumed run continues exactly. Each step appends one JSON line to ``<out>/log.jsonl``
 (loss, loss per token kind, lr, tokens/s); ``<out>/last`` is the resumable checkpoint,
-``<out>/step_XXXXXX`` the ``--eval-every`` ones.
+``<out>/step_<N>`` (N zero-padded to 6 digits) the ``--eval-every`` ones.
 """
 
 from __future__ import annotations
