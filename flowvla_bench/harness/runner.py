@@ -24,7 +24,12 @@ from tqdm import tqdm
 
 from flowvla_bench.harness.agent import AgentSpec
 from flowvla_bench.harness.episode import EpisodeJob, Outcome
-from flowvla_bench.harness.results import RecordWriter, episode_key, read_records
+from flowvla_bench.harness.results import (
+    EPISODE_FIELDS,
+    RecordWriter,
+    episode_key,
+    read_records,
+)
 
 logger = logging.getLogger(__name__)
 MAX_ATTEMPTS = 2  # a dead worker's episode is retried once
@@ -45,6 +50,8 @@ class RunConfig:
     command: str = ""
     backend: str = "process"  # or "ray"
     ray_address: str | None = None  # None: a local Ray (or the one already initialised)
+    extra: dict[str, Any] = field(default_factory=dict)  # more fields for every record
+    # (e.g. a sweep's data hash and training step); they never override the standard ones
 
     @property
     def out_file(self) -> Path:
@@ -75,10 +82,14 @@ def plan_jobs(cfg: RunConfig, max_steps: int) -> list[EpisodeJob]:
 def static_fields(cfg: RunConfig) -> dict[str, Any]:
     from flowvla_bench.provenance import provenance
 
-    return {"kind": "episode", "agent": cfg.spec.name,
-            "checkpoint": str(cfg.spec.checkpoint) if cfg.spec.checkpoint else None,
-            "checkpoint_hash": cfg.spec.checkpoint_hash(), "train_seed": cfg.spec.train_seed,
-            "command": cfg.command, **provenance()}
+    static = {"kind": "episode", "agent": cfg.spec.name,
+              "checkpoint": str(cfg.spec.checkpoint) if cfg.spec.checkpoint else None,
+              "checkpoint_hash": cfg.spec.checkpoint_hash(), "train_seed": cfg.spec.train_seed,
+              "command": cfg.command, **provenance()}
+    clash = sorted(set(cfg.extra) & (set(static) | set(EPISODE_FIELDS)))
+    if clash:
+        raise ValueError(f"RunConfig.extra may not set the standard record fields {clash}")
+    return {**cfg.extra, **static}
 
 
 def make_record(static: dict[str, Any], job: EpisodeJob, outcome: Outcome) -> dict[str, Any]:

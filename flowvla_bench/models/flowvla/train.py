@@ -245,13 +245,13 @@ def _train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None) -> Pa
             bar.set_postfix({k[5:]: f"{v:.3f}" for k, v in row.items()
                              if k.startswith("loss_")})
             done = step + 1
-            if done % args.save_every == 0 or done == cfg.steps:
-                save(last, done, with_optimizer=True)
             if val_samples and (done % args.val_every == 0 or done == cfg.steps):
                 with open(log_file, "a") as f:
                     f.write(json.dumps({"kind": "val", "step": done,
                                         **validation_loss(model, val_samples, cfg, vocab,
                                                           acc.device)}) + "\n")
+            # step_N (and its evaluation) before last: a kill between the two resumes from
+            # an earlier last and writes step_N again, never skips it
             if args.eval_every and done % args.eval_every == 0:
                 ckpt = out / f"step_{done:06d}"
                 save(ckpt, done, with_optimizer=False)
@@ -259,6 +259,8 @@ def _train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None) -> Pa
                     result = {"kind": "eval", "step": done, **eval_hook(ckpt, done)}
                     with open(log_file, "a") as f:
                         f.write(json.dumps(result) + "\n")
+            if done % args.save_every == 0 or done == cfg.steps:
+                save(last, done, with_optimizer=True)
         acc.wait_for_everyone()
     return last
 

@@ -1,0 +1,351 @@
+"""What the sweep scripts (``scripts/*_sweep.py``) share: a budget, cells that resume,
+evaluation records with provenance, and the convergence analysis.
+
+A sweep is a grid of cells (mode x training seed x data fraction). A cell trains stage 1,
+then stage 2, with ``flowvla_bench.models.flowvla.train.train`` (which resumes from its own
+``last`` checkpoint), then runs the harness on the result (which skips the episodes it has
+already recorded). A stage whose ``last`` checkpoint is at the budget's step count is
+finished and is not started again.
+
+The sweep keeps no ledger of its own. The checkpoints (written to ``*.tmp``, then renamed)
+and the episode records (one fsynced JSONL line each) are its state, so a SIGKILL at any
+point loses only the training steps since the last save and the episodes in flight, and
+rerunning the same command completes the grid without recomputing or duplicating anything.
+Each stage folder holds ``spec.json``, what its training depends on; a rerun whose settings
+differ there is refused, never mixed in. Tables, CSV and plots are regenerated from all
+records at the end of every run.
+
+Layout under ``--out`` (stage 1 is shared by both sweeps when they share ``--out``)::
+
+    train/<suite>/<config>/<mode>/frac<F>/seed<S>/stage1-<steps>/
+    train/<suite>/<config>/<mode>/frac<F>/seed<S>/stage2-<steps>[-every<N>]/
+    ablations/<suite>/results/*.jsonl, ablations.md, episodes.csv
+    convergence/<suite>/results/*.jsonl, convergence.csv, convergence.png, convergence.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import shlex
+import sys
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+from flowvla_bench.models.flowvla_commands import AGENT_OF_MODE
+
+logger = logging.getLogger(__name__)
+
+
+# ------------------------------------------------------------------ the budget
+@dataclass
+class Budget:
+    """Everything a sweep's cells share: data, tokenizers, training and evaluation budget."""
+
+    suite: str
+    config: str = "mini"
+    data: Path | None = None  # None: data/<suite>
+    vq: Path = Path("ckpt/vq-mini")
+    fast: Path | None = None  # None: ckpt/fast-<suite>
+    stage1_steps: int | None = None  # None: the named config's
+    stage2_steps: int | None = None
+    batch_size: int | None = None
+    save_every: int = 100
+    trials: int = 50  # per task; trial i is fixed initial state i
+    tasks: list[int] | None = None  # None: every task of the suite
+    workers: int = 1
+    threads: int = 1
+    max_steps: int | None = None  # episode step limit override (tests only; recorded)
+
+    @property
+    def data_dir(self) -> Path:
+        return Path(self.data or f"data/{self.suite}")
+
+    @property
+    def fast_dir(self) -> Path:
+        return Path(self.fast or f"ckpt/fast-{self.suite}")
+
+    def steps(self, stage: int) -> int:
+        from flowvla_bench.models.flowvla.config import FlowVLAConfig
+
+        given = self.stage1_steps if stage == 1 else self.stage2_steps
+        return int(given or FlowVLAConfig.named(self.config).steps)
+
+    def task_list(self) -> list[int]:
+        from flowvla_bench.envs.suites import get_suite
+
+        n = len(get_suite(self.suite).task_names)
+        tasks = list(range(n)) if self.tasks is None else list(self.tasks)
+        bad = [t for t in tasks if not 0 <= t < n]
+        if bad:
+            raise ValueError(f"--tasks {bad} out of range: {self.suite} has tasks 0..{n - 1}")
+        return tasks
+
+    def check(self) -> None:
+        from flowvla_bench.envs.suites import INIT_STATES_PER_TASK, get_suite
+
+        for flag, path in (("--data", self.data_dir), ("--vq", self.vq),
+                           ("--fast", self.fast_dir)):
+            if not Path(path).exists():
+                raise ValueError(f"{flag} {path} does not exist")
+        per_task = getattr(get_suite(self.suite), "init_states_per_task", INIT_STATES_PER_TASK)
+        if not 1 <= self.trials <= per_task:
+            raise ValueError(f"--trials must be in 1..{per_task}, got {self.trials}")
+        self.task_list()
+
+    @cached_property
+    def hashes(self) -> dict[str, str]:
+        """Data, VQ and FAST hashes (computed once per sweep process)."""
+        from flowvla_bench.harness.agent import checkpoint_hash
+        from flowvla_bench.models.flowvla.dataset import data_files, data_hash
+
+        return {"data_hash": data_hash(data_files(self.data_dir)),
+                "vq_hash": checkpoint_hash(Path(self.vq)),
+                "fast_hash": checkpoint_hash(self.fast_dir)}
+
+    def statement(self) -> str:
+        """The budget in one line, for tables and plots."""
+        tasks = "all tasks" if self.tasks is None else f"tasks {self.tasks}"
+        limit = f", step limit {self.max_steps}" if self.max_steps else ""
+        return (f"config {self.config}, stage 1 {self.steps(1)} steps, stage 2 "
+                f"{self.steps(2)} steps, {self.trials} trials per task on {tasks}{limit}")
+
+
+def add_budget_args(p: argparse.ArgumentParser, default_out: str = "runs/sweeps") -> None:
+    p.add_argument("--suite", required=True)
+    p.add_argument("--config", default="mini", help="FlowVLA size: tiny, mini, base")
+    p.add_argument("--data", help="HDF5 demo folder with flow (default data/<suite>)")
+    p.add_argument("--vq", default="ckpt/vq-mini", help="VQ tokenizer directory")
+    p.add_argument("--fast", help="FAST tokenizer directory (default ckpt/fast-<suite>)")
+    p.add_argument("--stage1-steps", type=int, help="default: the config's steps")
+    p.add_argument("--stage2-steps", type=int, help="default: the config's steps")
+    p.add_argument("--batch-size", type=int, help="default: the config's")
+    p.add_argument("--save-every", type=int, default=100,
+                   help="resumable checkpoint every N steps")
+    p.add_argument("--trials", type=int, default=50,
+                   help="evaluation trials per task (trial i = fixed initial state i)")
+    p.add_argument("--tasks", type=int, nargs="+", help="task indices (default: all)")
+    p.add_argument("--workers", type=int, default=1, help="evaluation worker processes")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads for training")
+    p.add_argument("--max-steps", type=int, help=argparse.SUPPRESS)  # tests: step limit
+    p.add_argument("--out", default=default_out, help="sweep root folder")
+
+
+def budget_from_args(ns: argparse.Namespace) -> Budget:
+    budget = Budget(suite=ns.suite, config=ns.config, data=ns.data and Path(ns.data),
+                    vq=Path(ns.vq), fast=ns.fast and Path(ns.fast),
+                    stage1_steps=ns.stage1_steps, stage2_steps=ns.stage2_steps,
+                    batch_size=ns.batch_size, save_every=ns.save_every, trials=ns.trials,
+                    tasks=ns.tasks, workers=ns.workers, threads=ns.threads,
+                    max_steps=ns.max_steps)
+    budget.check()
+    return budget
+
+
+def command_line(argv: Sequence[str] | None = None) -> str:
+    """The command that ran this sweep, as recorded in every record."""
+    argv = sys.argv if argv is None else argv
+    return "python " + " ".join(shlex.quote(a) for a in argv)
+
+
+# ------------------------------------------------------------------ cells and training
+@dataclass(frozen=True)
+class Cell:
+    mode: str
+    seed: int
+    fraction: float = 1.0
+
+    @property
+    def agent(self) -> str:
+        return AGENT_OF_MODE[self.mode]
+
+    @property
+    def name(self) -> str:
+        return f"{self.mode}/frac{self.fraction:g}/seed{self.seed}"
+
+    def folder(self, root: Path, budget: Budget) -> Path:
+        return Path(root) / "train" / budget.suite / budget.config / self.name
+
+
+def trained_step(out: Path) -> int:
+    """The step of ``out/last`` (0 when there is none yet)."""
+    trainer = Path(out) / "last" / "trainer.json"
+    return int(json.loads(trainer.read_text())["step"]) if trainer.is_file() else 0
+
+
+def _write_json(path: Path, data: Any) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+def _claim(out: Path, spec: dict[str, Any]) -> None:
+    """Write ``out/spec.json``, or check that the one there is the same."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "spec.json"
+    if path.is_file():
+        old = json.loads(path.read_text())
+        diff = {k: (old.get(k), v) for k, v in spec.items() if old.get(k) != v}
+        if diff:
+            raise ValueError(f"{out} was trained with other settings "
+                             + ", ".join(f"{k}: {a!r} there, {b!r} now"
+                                         for k, (a, b) in diff.items())
+                             + "; give another --out, or delete that folder")
+        return
+    _write_json(path, spec)
+
+
+def train_stage(budget: Budget, cell: Cell, stage: int, out: Path, init: Path | None = None,
+                eval_every: int = 0) -> Path:
+    """Train (or finish training) one stage; returns its ``last`` checkpoint. A stage
+    already at its step count is left alone."""
+    from flowvla_bench.harness.agent import checkpoint_hash
+    from flowvla_bench.models.flowvla.train import TrainArgs, train
+
+    steps = budget.steps(stage)
+    spec = {"stage": stage, "suite": budget.suite, "config": budget.config, "mode": cell.mode,
+            "seed": cell.seed, "data_fraction": cell.fraction, "steps": steps,
+            "batch_size": budget.batch_size, "eval_every": eval_every,
+            "data": str(budget.data_dir.resolve()), **budget.hashes,
+            "init_hash": checkpoint_hash(init) if init else None}
+    _claim(out, spec)
+    done = trained_step(out)
+    if done == steps:
+        logger.info("%s stage %d: finished (%d steps), skipped", cell.name, stage, steps)
+        return out / "last"
+    if done > steps:
+        raise ValueError(f"{out}/last is at step {done}, past the {steps} steps asked for")
+    logger.info("%s stage %d: training %s (from step %d of %d)", cell.name, stage, out,
+                done, steps)
+    return train(TrainArgs(stage=stage, data=budget.data_dir, vq=Path(budget.vq),
+                           fast=budget.fast_dir, out=out, config=budget.config,
+                           mode=cell.mode, seed=cell.seed, data_fraction=cell.fraction,
+                           init=init, steps=steps, batch_size=budget.batch_size,
+                           save_every=budget.save_every, eval_every=eval_every,
+                           threads=budget.threads))
+
+
+def train_cell(budget: Budget, cell: Cell, root: Path, eval_every: int = 0) -> Path:
+    """Stage 1, then stage 2 from it; returns the stage-2 folder."""
+    base = cell.folder(root, budget)
+    stage1 = train_stage(budget, cell, 1, base / f"stage1-{budget.steps(1)}")
+    name = f"stage2-{budget.steps(2)}" + (f"-every{eval_every}" if eval_every else "")
+    train_stage(budget, cell, 2, base / name, init=stage1, eval_every=eval_every)
+    return base / name
+
+
+def step_checkpoints(stage2: Path, steps: int, every: int) -> list[Path]:
+    """The ``step_N`` checkpoints ``--eval-every`` wrote, in order (all must exist)."""
+    wanted = [Path(stage2) / f"step_{s:06d}" for s in range(every, steps + 1, every)]
+    missing = [str(p) for p in wanted if not (p / "model.safetensors").is_file()]
+    if missing:
+        raise ValueError(f"missing step checkpoints {missing}: the stage-2 run did not "
+                         "finish; rerun the sweep")
+    return wanted
+
+
+# ------------------------------------------------------------------ evaluation
+def evaluate(budget: Budget, cell: Cell, checkpoint: Path, out: Path, command: str,
+             sweep: str) -> list[dict[str, Any]]:
+    """Run the harness on one checkpoint (only the episodes not yet recorded in ``out``);
+    every record also carries the training provenance of the checkpoint."""
+    from flowvla_bench.harness.agent import load_spec
+    from flowvla_bench.harness.runner import RunConfig, run
+
+    checkpoint = Path(checkpoint)
+    meta = json.loads((checkpoint / "meta.json").read_text())
+    config = json.loads((checkpoint / "config.json").read_text())
+    extra = {"sweep": sweep, "train_mode": cell.mode, "data_fraction": cell.fraction,
+             "train_step": int(config["step"]), "train_config": budget.config,
+             "data_hash": meta["data_hash"], "vq_hash": meta["vq_hash"],
+             "fast_hash": meta["fast_hash"], "train_git_sha": meta.get("git_sha"),
+             "stage1_hash": meta.get("init_hash"), "budget": budget.statement()}
+    spec = load_spec(cell.agent, checkpoint=str(checkpoint), train_seed=cell.seed)
+    return run(RunConfig(spec=spec, suite=budget.suite, tasks=budget.task_list(),
+                         trials=budget.trials, workers=budget.workers, out=Path(out),
+                         max_steps=budget.max_steps, command=command, extra=extra))
+
+
+def write_text(path: Path, text: str | bytes) -> None:
+    """Replace ``path`` atomically (a kill leaves the old file or the new one)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    if isinstance(text, bytes):
+        tmp.write_bytes(text)
+    else:
+        tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def publish(results: Path, board: Path, prefix: str) -> list[Path]:
+    """Copy the sweep's record files into ``board/results/<prefix><name>`` (whole files,
+    so publishing twice changes nothing) and rebuild the leaderboard."""
+    from flowvla_bench.harness.leaderboard import build
+
+    for src in sorted(Path(results).glob("*.jsonl")):
+        write_text(Path(board) / "results" / f"{prefix}{src.name}", src.read_bytes())
+    return build(Path(board))
+
+
+# ------------------------------------------------------------------ convergence analysis
+@dataclass(frozen=True)
+class Reach:
+    """When curve ``curve`` first reaches the peak of curve ``target``."""
+
+    curve: str
+    target: str
+    target_peak: float
+    target_peak_step: int  # the first step at which the target attains its peak
+    step: int | None  # the first step of ``curve`` at or above that peak (None: never)
+    ratio: float | None = field(default=None)  # step / target_peak_step
+
+
+def _curve(steps: Sequence[int], values: Sequence[float]) -> list[tuple[int, float]]:
+    if len(steps) != len(values):
+        raise ValueError(f"a curve needs one value per step: {len(steps)} steps, "
+                         f"{len(values)} values")
+    if not len(steps):
+        raise ValueError("an empty curve has no peak")
+    points = sorted(zip((int(s) for s in steps), (float(v) for v in values), strict=True))
+    if len({s for s, _ in points}) < len(points):
+        raise ValueError(f"a curve has repeated steps: {sorted(s for s, _ in points)}")
+    return points
+
+
+def peak(steps: Sequence[int], values: Sequence[float]) -> tuple[int, float]:
+    """(step, value) of the curve's maximum; the earliest step on a tie."""
+    points = _curve(steps, values)
+    best = max(v for _, v in points)
+    return next(s for s, v in points if v == best), best
+
+
+def first_step_reaching(steps: Sequence[int], values: Sequence[float],
+                        target: float) -> int | None:
+    """The first step whose value is at least ``target`` (None if the curve never does)."""
+    return next((s for s, v in _curve(steps, values) if v >= target), None)
+
+
+def reach_peak(curve: str, steps: Sequence[int], values: Sequence[float], target: str,
+               target_steps: Sequence[int], target_values: Sequence[float]) -> Reach:
+    """The step at which ``curve`` first reaches ``target``'s peak, and that step as a
+    fraction of the step at which ``target`` itself got there (the paper: FlowVLA reaches
+    the no-CoT peak in about a third of the steps, a ratio of ~0.33)."""
+    peak_step, peak_value = peak(target_steps, target_values)
+    step = first_step_reaching(steps, values, peak_value)
+    return Reach(curve, target, peak_value, peak_step, step,
+                 None if step is None else step / peak_step)
+
+
+def records_summary(records: list[dict[str, Any]]) -> dict[str, list[str]]:
+    """The provenance of a set of records, each field's distinct values."""
+    keys = ("command", "git_sha", "train_git_sha", "data_hash", "version")
+    return {k: sorted({str(r.get(k)) for r in records}) for k in keys}
+
+
+def budget_dict(budget: Budget) -> dict[str, Any]:
+    return {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(budget).items()}

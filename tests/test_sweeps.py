@@ -1,0 +1,166 @@
+"""Sweeps: the peak-reaching analysis, finished stages are skipped, and an ablation sweep
+killed with SIGKILL resumes without recomputing or duplicating a cell."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from test_flowvla_train import synthetic  # noqa: F401  (the shared fixture)
+
+from flowvla_bench.harness.results import episode_key, read_records
+from flowvla_bench.harness.sweeps import (
+    Budget,
+    Cell,
+    first_step_reaching,
+    peak,
+    publish,
+    reach_peak,
+    train_stage,
+    trained_step,
+)
+from flowvla_bench.models.flowvla.train import read_log
+
+REPO = Path(__file__).resolve().parents[1]
+SUITE = "libero_spatial"
+
+
+# ------------------------------------------------------------------ analysis
+def test_flowvla_reaching_the_baseline_peak_in_a_third_of_the_steps_gives_ratio_one_third():
+    steps = [100, 200, 300, 400, 500, 600, 700, 800, 900]
+    flowvla = [0.1, 0.4, 0.62, 0.7, 0.72, 0.75, 0.74, 0.76, 0.75]
+    no_cot = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.55, 0.58, 0.6]
+    r = reach_peak("FlowVLA", steps, flowvla, "no CoT", steps, no_cot)
+    assert (r.target_peak, r.target_peak_step, r.step) == (0.6, 900, 300)
+    assert r.ratio == pytest.approx(1 / 3)
+    back = reach_peak("no CoT", steps, no_cot, "FlowVLA", steps, flowvla)
+    assert back.target_peak_step == 800 and back.step is None and back.ratio is None, \
+        "no-CoT never reaches FlowVLA's peak of 0.76"
+
+
+def test_peak_takes_the_earliest_step_of_a_tie_and_curves_may_come_unsorted():
+    assert peak([300, 100, 200], [0.5, 0.5, 0.2]) == (100, 0.5)
+    assert first_step_reaching([300, 100, 200], [0.9, 0.1, 0.6], 0.6) == 200
+    assert first_step_reaching([100, 200], [0.1, 0.2], 0.3) is None
+    # a zero peak is reached at the first step (the report says so)
+    assert reach_peak("a", [10, 20], [0.0, 0.0], "b", [10, 20], [0.0, 0.0]).step == 10
+
+
+def test_malformed_curves_are_refused_with_the_reason():
+    with pytest.raises(ValueError, match="one value per step"):
+        peak([1, 2], [0.1])
+    with pytest.raises(ValueError, match="empty curve"):
+        peak([], [])
+    with pytest.raises(ValueError, match="repeated steps"):
+        peak([1, 1], [0.1, 0.2])
+
+
+# ------------------------------------------------------------------ resume bookkeeping
+def budget(synthetic, **kw):  # noqa: F811
+    data, vq, fast = synthetic
+    return Budget(suite=SUITE, config="tiny", data=data, vq=vq, fast=fast, stage1_steps=2,
+                  stage2_steps=2, save_every=1, trials=1, tasks=[0], max_steps=10, **kw)
+
+
+def test_a_finished_stage_is_not_trained_again_and_other_settings_are_refused(
+        synthetic, tmp_path):  # noqa: F811
+    b, cell = budget(synthetic), Cell("no_cot", 0)
+    out = tmp_path / "stage1"
+    last = train_stage(b, cell, 1, out)
+    assert trained_step(out) == 2
+    before = (last / "model.safetensors").stat().st_mtime_ns, (out / "log.jsonl").read_text()
+    train_stage(b, cell, 1, out)
+    after = (last / "model.safetensors").stat().st_mtime_ns, (out / "log.jsonl").read_text()
+    assert after == before, "a finished stage was trained again"
+    with pytest.raises(ValueError, match="trained with other settings.*seed: 0 there, 1 now"):
+        train_stage(b, Cell("no_cot", 1), 1, out)
+
+
+def test_publishing_twice_copies_whole_files_and_builds_the_same_leaderboard(tmp_path):
+    rec = {"agent": "flowvla", "suite": SUITE, "task_index": 0, "task": "t", "trial": 0,
+           "success": True, "steps": 5, "max_steps": 10, "train_seed": 0, "variant": None,
+           "checkpoint": "c", "checkpoint_hash": "h", "version": "0.1.0", "git_sha": "abc",
+           "command": "python scripts/ablation_sweep.py", "kind": "episode"}
+    results = tmp_path / "sweep"
+    results.mkdir()
+    (results / "flowvla_x.jsonl").write_text(json.dumps(rec) + "\n")
+    board = tmp_path / "board"
+    publish(results, board, "ablation-sweep_")
+    first = (board / "ablations.md").read_text()
+    publish(results, board, "ablation-sweep_")
+    assert (board / "ablations.md").read_text() == first
+    assert len(read_records(board / "results" / "ablation-sweep_flowvla_x.jsonl").records) == 1
+    assert "100.0% [" in first and "python scripts/ablation_sweep.py" in first
+
+
+# ------------------------------------------------------------------ the sweep, killed
+def sweep_command(synthetic, out, *extra):  # noqa: F811
+    data, vq, fast = synthetic
+    return [sys.executable, str(REPO / "scripts" / "ablation_sweep.py"), "--suite", SUITE,
+            "--config", "tiny", "--seeds", "0", "--stage1-steps", "3", "--stage2-steps", "3",
+            "--save-every", "1", "--tasks", "0", "--trials", "1", "--max-steps", "10",
+            "--threads", "1", "--data", str(data), "--vq", str(vq), "--fast", str(fast),
+            "--out", str(out), *extra]
+
+
+def run_sweep(cmd, timeout=600):
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=REPO,
+                          env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
+    assert proc.returncode == 0, f"the sweep failed:\n{proc.stdout}\n{proc.stderr[-4000:]}"
+    return proc
+
+
+@pytest.mark.slow
+def test_ablation_sweep_killed_mid_way_resumes_without_recomputing_or_duplicating(
+        synthetic, tmp_path):  # noqa: F811
+    out = tmp_path / "sweeps"
+    results = out / "ablations" / SUITE / "results"
+    first = results / f"flowvla_{SUITE}.jsonl"
+    cmd = sweep_command(synthetic, out, "--modes", "full", "no_cot", "grouped")
+    proc = subprocess.Popen(cmd, cwd=REPO, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.time() + 400
+    while not (first.is_file() and first.read_text().endswith("\n")):
+        assert proc.poll() is None, "the sweep ended before it could be killed"
+        assert time.time() < deadline, "the first cell took too long"
+        time.sleep(0.2)
+    time.sleep(1.0)  # into the second cell's training
+    os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its eval workers
+    proc.wait()
+    full = out / "train" / SUITE / "tiny" / "full" / "frac1" / "seed0"
+    stamps = {p: p.stat().st_mtime_ns for p in full.rglob("*") if p.is_file()}
+    assert not (out / "ablations" / SUITE / "ablations.md").exists(), "killed before the end"
+
+    done = run_sweep(cmd)
+    assert {p: p.stat().st_mtime_ns for p in full.rglob("*") if p.is_file()} == stamps, \
+        "the finished cell (full) was trained or written again"
+    log = done.stderr
+    assert "full/frac1/seed0 stage 1: finished (3 steps), skipped" in log
+    assert "full/frac1/seed0 stage 2: finished (3 steps), skipped" in log
+    assert "training" not in "\n".join(line for line in log.splitlines() if "full/" in line)
+    records = [r for f in sorted(results.glob("*.jsonl")) for r in read_records(f).records]
+    assert sorted(r["agent"] for r in records) == ["flowvla", "flowvla-grouped",
+                                                   "flowvla-no-cot"], "one episode per cell"
+    assert len({episode_key(r) for r in records}) == len(records)
+    for r in records:  # provenance of every number
+        assert r["command"].startswith("python ") and "ablation_sweep.py" in r["command"]
+        assert r["checkpoint_hash"] and r["git_sha"] and r["data_hash"] and r["train_seed"] == 0
+    for mode in ("no_cot", "grouped"):  # the killed cell resumed: every step logged once
+        for stage in ("stage1-3", "stage2-3"):
+            steps = [r["step"] for r in read_log(full.parents[2] / mode / "frac1" / "seed0"
+                                                 / stage) if r["kind"] == "train"]
+            assert steps == [1, 2, 3], f"{mode} {stage}: {steps}"
+    table = (out / "ablations" / SUITE / "ablations.md").read_text()
+    rows = {line.split(" | ")[0] for line in table.splitlines() if "% [" in line}
+    assert rows == {"| full (`flowvla`)", "| no CoT (`flowvla-no-cot`)",
+                    "| grouped (`flowvla-grouped`)"}, table
+    assert "no flow loss (`flowvla-no-flow-loss`) | not run" in table
+
+    again = run_sweep(cmd)  # a finished sweep: nothing to do, same table
+    assert "training" not in again.stderr.replace("stage 1: finished", "")
+    assert (out / "ablations" / SUITE / "ablations.md").read_text() == table
+    assert sum(len(read_records(f).records) for f in results.glob("*.jsonl")) == 3
