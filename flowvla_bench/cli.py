@@ -12,7 +12,8 @@ import sys
 COMMAND_MODULES: tuple[str, ...] = ("flowvla_bench.harness.commands", "flowvla_bench.data.commands",
                                    "flowvla_bench.envs.metaworld_commands",
                                    "flowvla_bench.models.tokenizer_commands",
-                                   "flowvla_bench.models.flowvla_commands")
+                                   "flowvla_bench.models.flowvla_commands",
+                                   "flowvla_bench.models.baselines.commands")
 
 
 def _tasks(arg: str | None, n: int) -> list[int]:

@@ -1,0 +1,101 @@
+"""``flowvla-bench train-baseline`` (BC, Diffusion Policy) and ``train-ppo-state`` (PPO)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from flowvla_bench.models.baselines.config import CONDITIONING, KINDS, LANGUAGES, SIZES
+
+
+def cmd_train_baseline(args) -> None:
+    from flowvla_bench.models.baselines.train import BaselineTrainArgs, read_log, train
+
+    out = Path(args.out) if args.out else (
+        Path("runs/baselines") / args.agent / args.suite / args.config / f"seed{args.seed}")
+    overrides = {k: v for k, v in (("lr", args.lr), ("language", args.language),
+                                   ("conditioning", args.conditioning),
+                                   ("inference_steps", args.inference_steps))
+                 if v is not None}
+    if args.wrist:
+        overrides["wrist"] = True
+    if args.no_proprio:
+        overrides["proprio"] = False
+    targs = BaselineTrainArgs(agent=args.agent, data=Path(args.data or f"data/{args.suite}"),
+                              out=out, config=args.config, seed=args.seed,
+                              data_fraction=args.data_fraction, steps=args.steps,
+                              batch_size=args.batch_size, save_every=args.save_every,
+                              holdout_every=args.holdout_every, val_every=args.val_every,
+                              threads=args.threads, overrides=overrides)
+    last = train(targs)
+    rows = [r for r in read_log(out) if r["kind"] == "train"]
+    tail = rows[-min(10, len(rows)):]
+    val = [r for r in read_log(out) if r["kind"] == "val"]
+    print(json.dumps({"checkpoint": str(last), "steps": rows[-1]["step"],
+                      "loss_first": round(rows[0]["loss"], 4),
+                      "loss_mean_last10": round(sum(r["loss"] for r in tail) / len(tail), 4),
+                      "val_loss_last": round(val[-1]["loss"], 4) if val else None,
+                      "train_seconds": round(sum(r["seconds"] for r in rows), 1)}, indent=1))
+
+
+def cmd_train_ppo_state(args) -> None:
+    from flowvla_bench.models.baselines.ppo import PPOArgs, train_ppo
+
+    out = Path(args.out) if args.out else (
+        Path("runs/ppo-state") / args.suite / f"T{args.task:02d}" / f"seed{args.seed}")
+    model = train_ppo(PPOArgs(suite=args.suite, task=args.task, out=out, steps=args.steps,
+                              seed=args.seed, n_steps=args.n_steps, batch_size=args.batch_size,
+                              n_epochs=args.n_epochs, lr=args.lr, max_steps=args.max_steps,
+                              threads=args.threads, fresh=args.fresh,
+                              progress_bar=not args.no_progress))
+    print((out / "train.json").read_text())
+    print(f"\nevaluate: flowvla-bench run --agent ppo-state --checkpoint {model} "
+          f"--suite {args.suite} --tasks {args.task} --trials 10")
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train-baseline", help="train a BC or Diffusion Policy baseline")
+    p.add_argument("--agent", required=True, choices=KINDS)
+    p.add_argument("--suite", required=True)
+    p.add_argument("--config", default="mini", choices=tuple(SIZES["bc"]))
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--data-fraction", type=float, default=1.0,
+                   help="the first ceil(F * n) demos of every task")
+    p.add_argument("--out", help="run folder (default runs/baselines/<agent>/<suite>/"
+                                 "<config>/seed<S>); rerun the same command to resume")
+    p.add_argument("--data", help="HDF5 folder (default data/<suite>)")
+    p.add_argument("--steps", type=int, help="default: the config's")
+    p.add_argument("--batch-size", type=int)
+    p.add_argument("--lr", type=float)
+    p.add_argument("--language", choices=LANGUAGES,
+                   help="minilm (frozen all-MiniLM-L6-v2, default) or learned (a table)")
+    p.add_argument("--conditioning", choices=CONDITIONING,
+                   help="film (default: FiLM on every ResNet stage) or concat (head only)")
+    p.add_argument("--inference-steps", type=int, help="diffusion: DDIM steps (default 10)")
+    p.add_argument("--wrist", action="store_true", help="add the eye-in-hand view")
+    p.add_argument("--no-proprio", action="store_true", help="images and language only")
+    p.add_argument("--save-every", type=int, default=200)
+    p.add_argument("--holdout-every", type=int, default=0,
+                   help="hold out every n-th demo of each task for a validation loss (0: none)")
+    p.add_argument("--val-every", type=int, default=100)
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads (on a busy 2-core box 1 is much faster than 2)")
+    p.set_defaults(func=cmd_train_baseline)
+
+    p = sub.add_parser("train-ppo-state",
+                       help="train PPO on one task's state observations with the shaped reward")
+    p.add_argument("--suite", required=True)
+    p.add_argument("--task", type=int, required=True, help="task index (one policy per task)")
+    p.add_argument("--steps", type=int, default=30_000, help="env steps (the budget)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", help="default runs/ppo-state/<suite>/T<task>/seed<S>")
+    p.add_argument("--n-steps", type=int, default=1024, help="rollout steps per PPO update")
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--n-epochs", type=int, default=10)
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--max-steps", type=int, help="episode step limit (default: the suite's)")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--fresh", action="store_true", help="replace an existing model.zip")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_train_ppo_state)

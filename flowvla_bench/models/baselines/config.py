@@ -1,0 +1,129 @@
+"""Baseline configuration: one dataclass for BC and Diffusion Policy, in named sizes.
+
+``BaselineConfig.named("bc", "mini")`` gives a named size; any field can be overridden.
+The JSON form travels with each checkpoint (``config.json``), so a policy rebuilds exactly
+the network it was trained with.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+KINDS = ("bc", "diffusion")
+LANGUAGES = ("minilm", "learned")  # frozen all-MiniLM-L6-v2 sentence embedding, or a table
+CONDITIONING = ("film", "concat")
+NORMS = ("group", "batch")
+LANGUAGE_DIM = 384  # all-MiniLM-L6-v2's embedding size (the learned table uses it too)
+
+
+@dataclass(frozen=True)
+class BaselineConfig:
+    kind: str = "bc"
+    # --- observation
+    image_size: int = 64  # the 128x128 camera images are resized (area) to this
+    wrist: bool = False  # also encode the eye-in-hand view (its own ResNet)
+    proprio: bool = True  # eef pos, axis-angle and finger qpos (8), quantile-normalised
+    augment: bool = True  # random shift of up to image_size / 16 px (DrQ / Chi et al.)
+    # --- encoder: torchvision's ResNet-18 layout; width 64 is torchvision's
+    width: int = 64
+    norm: str = "group"  # GroupNorm as in Diffusion Policy (batch statistics are poor here)
+    # --- language
+    language: str = "minilm"
+    conditioning: str = "film"  # FiLM on every ResNet stage (and the head), or head only
+    # --- action chunk
+    chunk: int = 10  # steps predicted per observation (the keyframe spacing k)
+    execute: int = 10  # steps of it run open loop
+    # --- BC head
+    hidden: int = 256
+    # --- Diffusion Policy
+    down_dims: tuple[int, ...] = (64, 128, 256)
+    step_embed_dim: int = 64
+    kernel_size: int = 5
+    n_groups: int = 8
+    train_timesteps: int = 100  # DDPM (squaredcos_cap_v2, epsilon prediction)
+    inference_steps: int = 10  # DDIM at evaluation
+    # --- optimisation (AdamW, linear warmup, cosine to lr * min_lr_ratio)
+    lr: float = 3e-4
+    weight_decay: float = 1e-4
+    betas: tuple[float, float] = (0.9, 0.999)
+    warmup_steps: int = 50
+    steps: int = 1000
+    batch_size: int = 32
+    grad_clip: float = 1.0
+    min_lr_ratio: float = 0.1
+
+    def __post_init__(self) -> None:
+        checks = (("kind", KINDS), ("language", LANGUAGES), ("conditioning", CONDITIONING),
+                  ("norm", NORMS))
+        for name, valid in checks:
+            if getattr(self, name) not in valid:
+                raise ValueError(f"unknown {name} {getattr(self, name)!r}; valid: "
+                                 f"{', '.join(valid)}")
+        if not 1 <= self.execute <= self.chunk:
+            raise ValueError(f"execute must be in 1..chunk ({self.chunk}), got {self.execute}")
+        if self.kind == "diffusion":
+            factor = 2 ** (len(self.down_dims) - 1)
+            if self.chunk % factor:
+                raise ValueError(f"the U-Net halves the chunk {len(self.down_dims) - 1} times: "
+                                 f"chunk must be a multiple of {factor}, got {self.chunk}")
+            if not 1 <= self.inference_steps <= self.train_timesteps:
+                raise ValueError(f"inference_steps must be in 1..{self.train_timesteps}, "
+                                 f"got {self.inference_steps}")
+        if self.width % 8 or self.width < 8:
+            raise ValueError(f"width must be a positive multiple of 8, got {self.width}")
+        if self.image_size < 32:
+            raise ValueError(f"image_size must be >= 32 (ResNet-18 downsamples 32x), "
+                             f"got {self.image_size}")
+
+    @staticmethod
+    def named(kind: str, size: str, **overrides: Any) -> BaselineConfig:
+        if kind not in KINDS:
+            raise ValueError(f"unknown baseline {kind!r}; valid: {', '.join(KINDS)}")
+        if size not in SIZES[kind]:
+            raise ValueError(f"unknown config {size!r} for {kind}; valid: "
+                             f"{', '.join(SIZES[kind])}")
+        return replace(SIZES[kind][size], **overrides)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2)
+
+    @staticmethod
+    def from_dict(data: dict[str, Any]) -> BaselineConfig:
+        known = {f.name for f in fields(BaselineConfig)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown baseline config keys {sorted(unknown)}; valid: "
+                             f"{sorted(known)}")
+        data = dict(data)
+        for key in ("betas", "down_dims"):
+            if key in data:
+                data[key] = tuple(data[key])
+        return BaselineConfig(**data)
+
+
+# mini is sized for ~10 minutes at 1 thread on the shared 2-core box (docs/baselines.md);
+# base is the published scale (ResNet-18 at width 64 on 128 px, Chi et al.'s U-Net widths).
+_BC = BaselineConfig(kind="bc")
+_DP = BaselineConfig(kind="diffusion", chunk=16, execute=10)
+SIZES: dict[str, dict[str, BaselineConfig]] = {
+    "bc": {
+        "tiny": replace(_BC, image_size=32, width=8, hidden=32, steps=40, batch_size=8,
+                        lr=1e-3, warmup_steps=4),
+        "mini": replace(_BC, image_size=64, width=32, hidden=256, steps=3000, batch_size=32),
+        "base": replace(_BC, image_size=128, width=64, hidden=512, steps=20000,
+                        batch_size=64, lr=1e-4, warmup_steps=500),
+    },
+    "diffusion": {
+        "tiny": replace(_DP, image_size=32, width=8, down_dims=(16, 32), step_embed_dim=16,
+                        steps=40, batch_size=8, lr=1e-3, warmup_steps=4, inference_steps=4),
+        "mini": replace(_DP, image_size=64, width=32, steps=2000, batch_size=32),
+        "base": replace(_DP, image_size=128, width=64, down_dims=(256, 512, 1024),
+                        step_embed_dim=128, steps=20000, batch_size=64, lr=1e-4,
+                        warmup_steps=500),
+    },
+}

@@ -1,0 +1,153 @@
+"""Observation/action-chunk samples for BC and Diffusion Policy from LIBERO-layout HDF5.
+
+The same demos and keyframes as FlowVLA stage 2 (``models/flowvla/dataset.py``): a sample
+is taken at every keyframe ``t`` that has ``require`` steps of actions after it (the
+executed part of a chunk, 10 = FlowVLA's FAST chunk), holding the keyframe's images
+(``obs/agentview_rgb``, and ``obs/eye_in_hand_rgb`` with ``wrist``), its proprio
+(``obs/ee_pos``, ``ee_ori``, ``gripper_states``), the instruction and the actions
+``actions[kf[t] : kf[t] + chunk]``.
+A chunk longer than what is left of the demo (Diffusion Policy's 16 steps) repeats the last
+action, as FAST's ``action_chunks`` does (the robot holds still after success).
+
+Actions and proprio are normalised per dimension by their 1st and 99th quantiles over the
+training samples to [-1, 1] (FAST's rule; ``Normaliser``), and the statistics travel with
+the checkpoint. Demo selection (``data_fraction``, ``holdout_every``) is FlowVLA's.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from flowvla_bench.data.layout import DatasetError, demo_names, open_dataset, read
+from flowvla_bench.models.flowvla.dataset import PROPRIO_KEYS, data_files, data_hash
+
+__all__ = ["Samples", "Normaliser", "load_samples", "data_files", "data_hash", "resize"]
+
+
+def resize(images: np.ndarray, size: int) -> np.ndarray:
+    """(N, H, W, 3) uint8 -> (N, size, size, 3) uint8 (area interpolation)."""
+    if images.shape[1:3] == (size, size):
+        return images
+    return np.stack([cv2.resize(im, (size, size), interpolation=cv2.INTER_AREA)
+                     for im in images])
+
+
+@dataclass
+class Normaliser:
+    """Per-dimension quantile scaling to [-1, 1] (constant dimensions map to 0)."""
+
+    low: np.ndarray
+    high: np.ndarray
+
+    @staticmethod
+    def fit(values: np.ndarray) -> Normaliser:
+        flat = values.reshape(-1, values.shape[-1])
+        return Normaliser(np.quantile(flat, 0.01, axis=0), np.quantile(flat, 0.99, axis=0))
+
+    def _span(self) -> np.ndarray:
+        span = self.high - self.low
+        return np.where(span > 1e-8, span, 1.0)
+
+    def normalise(self, x: np.ndarray) -> np.ndarray:
+        return np.clip(2.0 * (x - self.low) / self._span() - 1.0, -1.0, 1.0)
+
+    def denormalise(self, x: np.ndarray) -> np.ndarray:
+        return (np.asarray(x) + 1.0) / 2.0 * self._span() + self.low
+
+    def to_dict(self) -> dict[str, list[float]]:
+        return {"q01": self.low.tolist(), "q99": self.high.tolist()}
+
+    @staticmethod
+    def from_dict(d: dict[str, list[float]]) -> Normaliser:
+        return Normaliser(np.asarray(d["q01"], np.float64), np.asarray(d["q99"], np.float64))
+
+
+@dataclass
+class Samples:
+    agentview: np.ndarray  # (N, S, S, 3) uint8
+    wrist: np.ndarray | None  # (N, S, S, 3) uint8
+    proprio: np.ndarray  # (N, 8) raw
+    actions: np.ndarray  # (N, chunk, 7) raw
+    instruction: np.ndarray  # (N,) index into ``instructions``
+    instructions: list[str]
+    episodes: int
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+    def batch(self, idx: np.ndarray, actions: Normaliser, proprio: Normaliser
+              ) -> dict[str, torch.Tensor]:
+        """Tensors for the networks: images in [0, 1] (B, 3, S, S), normalised vectors."""
+        def images(a: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(a[idx]).permute(0, 3, 1, 2).float() / 255.0
+
+        out = {"agentview": images(self.agentview),
+               "proprio": torch.from_numpy(proprio.normalise(self.proprio[idx])).float(),
+               "actions": torch.from_numpy(actions.normalise(self.actions[idx])).float(),
+               "instruction": torch.from_numpy(self.instruction[idx])}
+        if self.wrist is not None:
+            out["wrist"] = images(self.wrist)
+        return out
+
+
+def _chunk(actions: np.ndarray, start: int, length: int) -> np.ndarray:
+    window = actions[start:start + length]
+    if len(window) < length:
+        window = np.concatenate([window, np.repeat(window[-1:], length - len(window), 0)])
+    return window
+
+
+def load_samples(files: list[Path], image_size: int, chunk: int, require: int = 10,
+                 wrist: bool = False, data_fraction: float = 1.0, holdout_every: int = 0,
+                 split: str = "train") -> Samples:
+    """Samples of the selected demos of every file (see the module docstring)."""
+    if not 0 < data_fraction <= 1:
+        raise ValueError(f"data_fraction must be in (0, 1], got {data_fraction}")
+    if split not in ("train", "val"):
+        raise ValueError(f"split must be 'train' or 'val', got {split!r}")
+    agent, wrist_imgs, prop, acts, instr = [], [], [], [], []
+    instructions: list[str] = []
+    episodes = 0
+    for path in tqdm(files, desc="read demos", leave=False):
+        f = open_dataset(path)
+        try:
+            text = str(f["data"].attrs["language_instruction"])
+            if text not in instructions:
+                instructions.append(text)
+            names = demo_names(f)
+            held = [n for i, n in enumerate(names)
+                    if holdout_every and i % holdout_every == holdout_every - 1]
+            rest = [n for n in names if n not in held]
+            chosen = held if split == "val" else rest[:math.ceil(data_fraction * len(rest))]
+            for name in chosen:
+                base = f"data/{name}"
+                kf = read(f, f"{base}/obs/keyframe_index")
+                actions = read(f, f"{base}/actions")
+                keep = [i for i, s in enumerate(kf) if s + require <= len(actions)]
+                if not keep:
+                    continue
+                episodes += 1
+                agent.append(resize(read(f, f"{base}/obs/agentview_rgb")[keep], image_size))
+                if wrist:
+                    wrist_imgs.append(resize(read(f, f"{base}/obs/eye_in_hand_rgb")[keep],
+                                             image_size))
+                proprio = np.concatenate([read(f, f"{base}/obs/{k}") for k in PROPRIO_KEYS], 1)
+                prop.append(proprio[kf[keep]])
+                acts.append(np.stack([_chunk(actions, int(kf[i]), chunk) for i in keep]))
+                instr.append(np.full(len(keep), instructions.index(text), np.int64))
+        finally:
+            f.close()
+    if not acts:
+        raise DatasetError(f"no samples from {len(files)} files ({split} split, data_fraction "
+                           f"{data_fraction}): no demo has a keyframe with {require} "
+                           "steps of actions after it")
+    return Samples(np.concatenate(agent), np.concatenate(wrist_imgs) if wrist else None,
+                   np.concatenate(prop), np.concatenate(acts), np.concatenate(instr),
+                   instructions, episodes)
