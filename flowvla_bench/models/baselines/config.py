@@ -119,8 +119,8 @@ SIZES: dict[str, dict[str, BaselineConfig]] = {
                         batch_size=64, lr=1e-4, warmup_steps=500),
     },
     "diffusion": {
-        "tiny": replace(_DP, image_size=32, width=8, down_dims=(16, 32), step_embed_dim=16,
-                        steps=40, batch_size=8, lr=1e-3, warmup_steps=4, inference_steps=4),
+        "tiny": replace(_DP, image_size=32, width=8, down_dims=(32, 64), step_embed_dim=32,
+                        steps=40, batch_size=8, lr=3e-3, warmup_steps=4, inference_steps=4),
         "mini": replace(_DP, image_size=64, width=32, steps=2000, batch_size=32),
         "base": replace(_DP, image_size=128, width=64, down_dims=(256, 512, 1024),
                         step_embed_dim=128, steps=20000, batch_size=64, lr=1e-4,

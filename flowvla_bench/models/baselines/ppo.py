@@ -72,9 +72,11 @@ def make_train_env(suite_name: str, task: int, max_steps: int | None = None) -> 
         raise ValueError(f"--task must be in 0..{len(suite.task_files) - 1} for {suite.name}, "
                          f"got {task}")
     limit = max_steps or step_limit(suite)
+    wait = getattr(suite, "noop_wait_steps", NOOP_WAIT_STEPS)
+    # as in the harness: the settle steps do not count toward the step limit
     env = gym.make(suite_env_id(suite), task=task, obs_mode="proprio",
-                   max_episode_steps=limit, disable_env_checker=True)
-    return StateObservation(SettleOnReset(ShapedReward(env)))
+                   max_episode_steps=limit + wait, disable_env_checker=True)
+    return StateObservation(SettleOnReset(ShapedReward(env), wait))
 
 
 def train_ppo(args: PPOArgs) -> Path:
@@ -84,14 +86,14 @@ def train_ppo(args: PPOArgs) -> Path:
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.monitor import Monitor
 
-    if args.steps < args.n_steps:
-        raise ValueError(f"--steps {args.steps} is less than one rollout (--n-steps "
-                         f"{args.n_steps})")
     out = Path(args.out)
     model_file = out / "model.zip"
     if model_file.exists() and not args.fresh:
         raise ValueError(f"{model_file} exists; PPO runs are not resumed: pass --fresh to "
                          "replace it, or give another --out")
+    if args.steps < args.n_steps:
+        raise ValueError(f"--steps {args.steps} is less than one rollout (--n-steps "
+                         f"{args.n_steps})")
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(args.threads)
     env = Monitor(make_train_env(args.suite, args.task, args.max_steps),

@@ -44,7 +44,7 @@ from flowvla_bench.models.flowvla.train import (
 from flowvla_bench.provenance import provenance
 
 logger = logging.getLogger(__name__)
-__all__ = ["BaselineTrainArgs", "train", "read_log", "evaluation_loss"]
+__all__ = ["BaselineTrainArgs", "train", "read_log", "evaluation_loss", "initial_network"]
 # config fields a resumed run must share with its checkpoint (the rest may not change either,
 # but these decide the network and its data)
 ARCHITECTURE = ("kind", "image_size", "wrist", "proprio", "width", "norm", "language",
@@ -98,6 +98,16 @@ def evaluation_loss(net: BaselineNet, samples: D.Samples, norms: tuple[D.Normali
     return total / max(count, 1)
 
 
+def initial_network(cfg: BaselineConfig, instructions: list[str], seed: int) -> BaselineNet:
+    """The network before step 1: random init, and the frozen MiniLM table filled in."""
+    net = build_network(cfg, len(instructions), seed)
+    if cfg.language == "minilm":
+        from flowvla_bench.models.baselines.language import embed
+
+        net.instruction_table.copy_(torch.from_numpy(embed(instructions)))
+    return net
+
+
 def train(args: BaselineTrainArgs) -> Path:
     """Train one baseline; returns the final checkpoint directory (``<out>/last``)."""
     threads = torch.get_num_threads()
@@ -132,11 +142,7 @@ def _train(args: BaselineTrainArgs) -> Path:
     samples = D.load_samples(files, split="train", **load)
     val = D.load_samples(files, split="val", **load) if args.holdout_every else None
     norms = (D.Normaliser.fit(samples.actions), D.Normaliser.fit(samples.proprio))
-    net = build_network(cfg, len(samples.instructions), args.seed)
-    if cfg.language == "minilm":
-        from flowvla_bench.models.baselines.language import embed
-
-        net.instruction_table.copy_(torch.from_numpy(embed(samples.instructions)))
+    net = initial_network(cfg, samples.instructions, args.seed)
     meta = {"kind": cfg.kind, "instructions": samples.instructions,
             "action_stats": norms[0].to_dict(), "proprio_stats": norms[1].to_dict(),
             "data": [str(f) for f in files], "data_hash": D.data_hash(files),
