@@ -65,6 +65,14 @@ def write_synthetic_suite(folder: Path, demos: int = 4) -> list[Path]:
                 g["flow_rgb/agentview"] = np.stack(
                     [_frame(pos[i], flow_color) * (np.arange(3) > -1) for i in kf[:-1]]
                 ).astype(np.uint8)
+                # exact flow: the square's pixels move by its displacement, nothing else moves
+                flow = np.zeros((len(kf) - 1, SIZE, SIZE, 2), np.float32)
+                for j in range(len(kf) - 1):
+                    x, y = pos[kf[j]].astype(int)
+                    flow[j, y:y + 8, x:x + 8] = pos[kf[j + 1]] - pos[kf[j]]
+                g["flow/agentview"] = flow
+                g["flow"].attrs["flowmap"] = json.dumps({"sigma": 0.15, "mapping": "value"})
+                g["flow_mask/agentview"] = np.ones(flow.shape[:3], np.uint8)
         files.append(path)
     return files
 

@@ -53,6 +53,7 @@ PARTS = ".parts"
 class CollectConfig:
     suite: str
     demos_per_task: int = 50
+    first_state: int = 0  # e.g. 50: train on extra seeded states, none of the eval's 0..49
     out: str = "data"
     workers: int = os.cpu_count() or 1
     keyframe_every: int = 10
@@ -67,6 +68,8 @@ class CollectConfig:
     def __post_init__(self):
         if self.demos_per_task < 1:
             raise ValueError(f"--demos-per-task must be >= 1, got {self.demos_per_task}")
+        if self.first_state < 0:
+            raise ValueError(f"--first-state must be >= 0, got {self.first_state}")
         if self.keyframe_every < 1:
             raise ValueError(f"--keyframe-every must be >= 1, got {self.keyframe_every}")
         if self.workers < 1:
@@ -77,6 +80,10 @@ class CollectConfig:
         return {"keyframe_every": self.keyframe_every,
                 "all_frames": bool(self.all_frames or self.live_render),
                 "camera_size": self.camera_size, "robot_mesh": self.robot_mesh}
+
+    def indices(self) -> range:
+        """The init-state indices this collection covers."""
+        return range(self.first_state, self.first_state + self.demos_per_task)
 
 
 def task_file(config: CollectConfig, task: int) -> Path:
@@ -277,7 +284,7 @@ def pending_episodes(config: CollectConfig, task: int) -> list[int]:
         _check_recording(config, task_file(config, task), attrs)
     folder = parts_dir(config, task)
     todo = []
-    for j in range(config.demos_per_task):
+    for j in config.indices():
         if j in kept or j in rejected:
             continue
         if (folder / f"demo_{j:04d}.hdf5").exists():
@@ -321,7 +328,7 @@ def merge_task(config: CollectConfig, task: int) -> dict[str, Any] | None:
         info = json.loads(marker.read_text())
         rejected[int(info["index"])] = info["reason"]
     attempted = set(kept_old) | set(parts) | set(rejected)
-    if not set(range(config.demos_per_task)) <= attempted:
+    if not set(config.indices()) <= attempted:
         return None
     if not parts and not markers and final.exists():  # nothing new since the last merge
         return {"file": str(final), "kept": len(kept_old), "rejected": rejected,

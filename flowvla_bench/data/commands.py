@@ -16,7 +16,8 @@ def cmd_collect(args) -> None:
     from flowvla_bench.data.collect import CollectConfig, collect
     from flowvla_bench.provenance import provenance
 
-    config = CollectConfig(suite=args.suite, demos_per_task=args.demos_per_task, out=args.out,
+    config = CollectConfig(suite=args.suite, demos_per_task=args.demos_per_task,
+                           first_state=args.first_state, out=args.out,
                            workers=args.workers, keyframe_every=args.keyframe_every,
                            all_frames=args.all_frames, camera_size=args.camera_size,
                            tasks=_task_list(args.tasks))
@@ -89,6 +90,9 @@ def add_commands(sub) -> None:
     p.add_argument("--suite", required=True)
     p.add_argument("--demos-per-task", type=int, default=50,
                    help="init states tried per task; beyond the fixed ones, extra seeded states")
+    p.add_argument("--first-state", type=int, default=0,
+                   help="first init-state index; 50 leaves out the 50 fixed states the "
+                        "evaluation protocol uses")
     p.add_argument("--out", default="data")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     p.add_argument("--keyframe-every", type=int, default=10,

@@ -104,3 +104,21 @@ def _hue(c: np.ndarray, hi: np.ndarray, chroma: np.ndarray) -> np.ndarray:
     hue = np.where(hi == r, ((g - b) / safe) % 6.0,
                    np.where(hi == g, (b - r) / safe + 2.0, (r - g) / safe + 4.0))
     return np.where(chroma > 0, hue * 60.0, 0.0)
+
+
+def resize_flow(flow: np.ndarray, size: int) -> np.ndarray:
+    """(N, H, W, 2) flow in pixels -> (N, size, size, 2) in pixels of the new grid."""
+    import cv2
+
+    h = flow.shape[1]
+    interp = cv2.INTER_AREA if size < h else cv2.INTER_LINEAR
+    return np.stack([cv2.resize(f, (size, size), interpolation=interp) for f in flow]) * (size / h)
+
+
+def endpoint_error(est: np.ndarray, exact: np.ndarray, mask: np.ndarray) -> dict[str, float]:
+    """Mean end-point error (px) on the valid pixels, and on those that move (> 0.5 px)."""
+    err = np.hypot(*(est - exact).transpose(3, 0, 1, 2))
+    moving = mask & (np.hypot(exact[..., 0], exact[..., 1]) > 0.5)
+    return {"epe_valid_px": float(err[mask].mean()),
+            "epe_moving_px": float(err[moving].mean()) if moving.any() else 0.0}
+

@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
 from pathlib import Path
+
+import numpy as np
 
 from flowvla_bench.models.flowvla.config import MODES, SIZES
 
@@ -67,6 +71,118 @@ def cmd_train(args) -> None:
                       "final_loss_mean_last10": summary}, indent=1))
 
 
+def _demo_files(data: str, task: str | None) -> list[Path]:
+    from flowvla_bench.models.flowvla.dataset import data_files
+
+    files = data_files(data)
+    if task is None:
+        return files
+    if task.isdigit() and int(task) < len(files):
+        return [files[int(task)]]
+    chosen = [f for f in files if task in f.name]
+    if not chosen:
+        raise ValueError(f"--task {task!r} matches none of {len(files)} files in {data}; give "
+                         f"an index 0..{len(files) - 1} or part of a file name")
+    return chosen[:1]
+
+
+def cmd_imagine(args) -> None:
+    import cv2
+    import imageio.v3 as iio
+
+    from flowvla_bench.models.flowvla.world_model import Imaginer, load_demos, strip
+
+    if args.threads:
+        import torch
+        torch.set_num_threads(args.threads)
+    imaginer = Imaginer(args.ckpt)
+    demos = load_demos(_demo_files(args.data, args.task), imaginer.cfg.camera)
+    demo = demos[min(args.demo, len(demos) - 1)]
+    if not 0 <= args.start < len(demo.frames):
+        raise ValueError(f"--start {args.start} out of range: {demo.source} has "
+                         f"{len(demo.frames)} keyframes")
+    sheet = strip(imaginer, demo, args.start, args.steps)
+    sheet = cv2.resize(sheet, None, fx=args.scale, fy=args.scale,
+                       interpolation=cv2.INTER_NEAREST)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if out.suffix == ".mp4":  # one video frame per keyframe: the strip's column
+        width = sheet.shape[1] // (args.steps + 1)
+        iio.imwrite(out, np.stack([sheet[:, i * width:(i + 1) * width]
+                                   for i in range(args.steps + 1)]), fps=2)
+    else:
+        iio.imwrite(out, sheet)
+    print(f"{out}: rows real frames | predicted frames | real flow | predicted flow; "
+          f"{demo.source} from keyframe {args.start}, {args.steps} steps")
+
+
+def cmd_eval_world_model(args) -> None:
+    from flowvla_bench.harness.agent import checkpoint_hash
+    from flowvla_bench.harness.results import RecordWriter, read_records
+    from flowvla_bench.models.flowvla.dataset import data_files, data_hash
+    from flowvla_bench.models.flowvla.world_model import (
+        METRICS,
+        Imaginer,
+        drift_plot,
+        evaluate,
+        load_demos,
+    )
+    from flowvla_bench.provenance import provenance
+
+    if args.threads:
+        import torch
+        torch.set_num_threads(args.threads)
+    imaginers = {}
+    for ckpt in args.ckpt:
+        im = Imaginer(ckpt)
+        name = AGENT_OF_MODE[im.cfg.mode]
+        if name in imaginers:
+            raise ValueError(f"two checkpoints of mode {im.cfg.mode!r}: compare one per mode")
+        imaginers[name] = im
+    files = data_files(args.data)
+    trained_on = {Path(p).resolve() for im in imaginers.values() for p in im.meta["data"]}
+    overlap = [f for f in files if f.resolve() in trained_on]
+    if overlap:
+        raise ValueError(f"--data {args.data} holds files the models were trained on "
+                         f"({overlap[0].name}, ...): evaluate on held-out demos")
+    demos = load_demos(files, next(iter(imaginers.values())).cfg.camera)
+    if args.max_demos:
+        demos = demos[:args.max_demos]
+    results = evaluate(imaginers, demos, args.horizon, args.starts)
+    command = "flowvla-bench " + " ".join(sys.argv[1:])
+    prov, dhash = provenance(), data_hash(files)
+    records = []
+    for name, r in results.items():
+        im = imaginers.get(name)
+        for m in METRICS:
+            for h, v in enumerate(r[m], start=1):
+                records.append({
+                    "kind": "world_model", "agent": name, "suite": args.suite, "metric": m,
+                    "horizon": h, "value": round(float(v), 5), "n": r["n"],
+                    "flow_source": r["flow_source"],
+                    "train_seed": im.meta["seed"] if im else None,
+                    "checkpoint": str(im.checkpoint) if im else None,
+                    "checkpoint_hash": checkpoint_hash(im.checkpoint) if im else None,
+                    "vq_hash": next(iter(imaginers.values())).meta["vq_hash"],
+                    "data": args.data, "data_hash": dhash, "command": command, **prov})
+    if args.out:
+        out = Path(args.out)
+        # a rerun replaces this comparison's records instead of adding to them
+        keep = [r for r in (read_records(out).records if out.is_file() else [])
+                if (r["agent"], r["suite"], r.get("checkpoint_hash"), r.get("train_seed"))
+                not in {(x["agent"], x["suite"], x["checkpoint_hash"], x["train_seed"])
+                        for x in records}]
+        tmp = out.with_name(out.name + ".tmp")
+        with RecordWriter(tmp) as w:
+            for r in keep + records:
+                w.write(r)
+        os.replace(tmp, out)
+    if args.plot:
+        drift_plot(results, args.plot, f"{args.suite}: {len(demos)} held-out demos, "
+                                       f"{args.starts} starts each")
+    print(json.dumps(results, indent=1))
+
+
 def add_commands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train FlowVLA: --stage 1 (world model) or 2 (policy)")
     p.add_argument("--stage", type=int, required=True, choices=(1, 2))
@@ -103,3 +219,30 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (on a busy 2-core box 1 is much faster than 2)")
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("imagine", help="world-model rollout of a stage-1 checkpoint next to "
+                                       "the real frames and flows (PNG or MP4)")
+    p.add_argument("--ckpt", required=True, help="stage-1 checkpoint directory")
+    p.add_argument("--data", required=True, help="HDF5 file or folder with flow (held out)")
+    p.add_argument("--task", help="file index or part of its name (default: the first)")
+    p.add_argument("--demo", type=int, default=0)
+    p.add_argument("--start", type=int, default=0, help="first keyframe (the real v_0)")
+    p.add_argument("--steps", type=int, default=6, help="keyframes to imagine")
+    p.add_argument("--scale", type=int, default=2)
+    p.add_argument("--out", default="imagine.png", help=".png strip or .mp4")
+    p.add_argument("--threads", type=int)
+    p.set_defaults(func=cmd_imagine)
+
+    p = sub.add_parser("eval-world-model", help="flow EPE, PSNR and SSIM of imagined "
+                                                "rollouts over the horizon, full vs no_cot")
+    p.add_argument("--ckpt", required=True, nargs="+", help="stage-1 checkpoints, one per mode")
+    p.add_argument("--data", required=True, help="held-out demos (HDF5 folder with flow)")
+    p.add_argument("--suite", required=True, help="the suite the demos come from")
+    p.add_argument("--horizon", type=int, default=5, help="keyframes rolled out")
+    p.add_argument("--starts", type=int, default=2, help="rollout starts per demo")
+    p.add_argument("--max-demos", type=int)
+    p.add_argument("--out", help="JSONL records (e.g. leaderboards/results/world_model_<suite>"
+                                 ".jsonl); a rerun replaces its own records")
+    p.add_argument("--plot", help="PNG of each metric against the horizon")
+    p.add_argument("--threads", type=int)
+    p.set_defaults(func=cmd_eval_world_model)

@@ -25,7 +25,13 @@ import torch
 from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
-from flowvla_bench.data.flowmap import FlowMapConfig, flow_to_rgb, rgb_to_flow
+from flowvla_bench.data.flowmap import (
+    FlowMapConfig,
+    endpoint_error,
+    flow_to_rgb,
+    resize_flow,
+    rgb_to_flow,
+)
 from flowvla_bench.data.layout import (
     IMAGE_OBS,
     demo_names,
@@ -234,13 +240,6 @@ def train_vq(config: VQConfig, train: ImageData, held_out: ImageData, out: str |
 
 # -- full evaluation -----------------------------------------------------------------------
 
-def _resize_flow(flow: np.ndarray, size: int) -> np.ndarray:
-    """(N, H, W, 2) flow in pixels -> (N, size, size, 2) in pixels of the new grid."""
-    h = flow.shape[1]
-    interp = cv2.INTER_AREA if size < h else cv2.INTER_LINEAR
-    return np.stack([cv2.resize(f, (size, size), interpolation=interp) for f in flow]) * (size / h)
-
-
 @torch.no_grad()
 def evaluate_vq(model: VQTokenizer, data: ImageData, batch: int = 64) -> dict:
     """Reconstruction PSNR, codebook usage, and flow EPE through the VQ round trip.
@@ -275,16 +274,13 @@ def evaluate_vq(model: VQTokenizer, data: ImageData, batch: int = 64) -> dict:
         cfg_s = data.flowmap
 
         def back(rgb: np.ndarray) -> np.ndarray:
-            return _resize_flow(rgb_to_flow(rgb, cfg_s), h)
+            return resize_flow(rgb_to_flow(rgb, cfg_s), h)
 
         mask = data.flow_masks
         moving = mask & (np.hypot(exact[..., 0], exact[..., 1]) > 0.5)
-        epe = {}
-        for name, est in (("vq", back(recon)), ("no_vq_floor", back(maps)),
-                          ("zero_flow", np.zeros_like(exact))):
-            err = np.hypot(*(est - exact).transpose(3, 0, 1, 2))
-            epe[name] = {"epe_valid_px": float(err[mask].mean()),
-                         "epe_moving_px": float(err[moving].mean()) if moving.any() else 0.0}
+        epe = {name: endpoint_error(est, exact, mask)
+               for name, est in (("vq", back(recon)), ("no_vq_floor", back(maps)),
+                                 ("zero_flow", np.zeros_like(exact)))}
         report["flow_epe"] = {"native_size": h, "moving_fraction": float(moving.mean()), **epe}
     return report
 

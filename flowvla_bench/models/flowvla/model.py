@@ -126,3 +126,20 @@ def load_checkpoint(path: str | Path, vocab: Vocabulary | None = None,
     model.load_state_dict(state)
     model.eval()
     return model, cfg, ck_vocab, data
+
+
+def load_tokenizer(checkpoint: Path, meta: dict[str, Any], name: str):
+    """The ``vq`` or ``fast`` tokenizer a checkpoint references, checked against its hash."""
+    from flowvla_bench.harness.agent import checkpoint_hash
+    from flowvla_bench.models.fast import FASTTokenizer
+    from flowvla_bench.models.vq import VQTokenizer
+
+    path = Path(meta[name])
+    if not path.exists():
+        raise CheckpointError(f"{checkpoint}: its {name.upper()} tokenizer {path} is missing "
+                              "(the checkpoint references it by path)")
+    if checkpoint_hash(path) != meta[f"{name}_hash"]:
+        raise CheckpointError(f"{checkpoint}: the {name.upper()} tokenizer at {path} changed "
+                              "since training (hash mismatch)")
+    return (VQTokenizer if name == "vq" else FASTTokenizer).load(path)
+
