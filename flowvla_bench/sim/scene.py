@@ -19,6 +19,7 @@ from robosuite.utils.mjcf_utils import array_to_string
 from robosuite.utils.placement_samplers import UniformRandomSampler
 
 from flowvla_bench.sim.bddl import TABLE, TaskSpec, canonical_table
+from flowvla_bench.sim.lean_control import LeanArmControl
 from flowvla_bench.sim.objects import ObjectInfo, object_info
 
 TABLE_SIZE = (1.0, 1.2, 0.05)
@@ -67,9 +68,16 @@ def _yaw_quat(yaw: float) -> np.ndarray:
 
 
 class BDDLScene(ManipulationEnv):
-    """The physical scene of one task. Observations and spaces live in ``envs``."""
+    """The physical scene of one task. Observations and spaces live in ``envs``.
+
+    Two speed-ups leave the physics bit-identical: control substeps between policy steps
+    run through ``LeanArmControl`` (robosuite's arithmetic without its Python glue), and
+    robosuite's own observables, which nothing here reads, are not computed
+    (``robosuite_observables = True`` restores both robosuite paths).
+    """
 
     table_top_z = float(TABLE_TOP[2])
+    robosuite_observables = False
 
     def __init__(self, task: TaskSpec, control_freq: int = 20, **kwargs):
         self.task = canonical_table(task)  # LIBERO's room tables are our one main_table
@@ -150,6 +158,25 @@ class BDDLScene(ManipulationEnv):
             side: {m.geom(n).id for n in gripper.important_geoms[side]}
             for side in ("left_finger", "right_finger")
         }
+        self._lean: LeanArmControl | None = None
+
+    # ------------------------------------------------------------------ stepping
+    def _pre_action(self, action, policy_step=False):
+        if policy_step or self._lean is None or self.robosuite_observables:
+            super()._pre_action(action, policy_step)
+            if policy_step:  # robosuite makes new controllers at every reset
+                lean = self._lean
+                if lean is None or not lean.serves(self):
+                    self._lean = LeanArmControl(self) if LeanArmControl.supports(self) else None
+        else:
+            self._lean.substep()
+
+    def _update_observables(self, force=False):
+        if self.robosuite_observables:
+            super()._update_observables(force)
+
+    def _get_observations(self, force_update=False):
+        return super()._get_observations(force_update) if self.robosuite_observables else {}
 
     def reward(self, action=None) -> float:
         return float(self._check_success())

@@ -1,0 +1,95 @@
+"""Fast paths change cost, never what is measured: physics and observations stay bit-identical,
+and the fast render path differs from the full one only where the robot is drawn."""
+
+import numpy as np
+import pytest
+
+from flowvla_bench.envs.task_env import TaskSuiteEnv
+from flowvla_bench.experts.scripted import ScriptedExpert
+from flowvla_bench.sim.rendering import ROBOT_PREFIXES
+
+CAMERAS = ("agentview", "robot0_eye_in_hand")
+
+
+def _actions(env, n_expert: int, n_random: int) -> list[np.ndarray]:
+    """Expert actions (reach, grasp, carry: contacts and the gripper) then random ones."""
+    env.reset(options={"init_state": 1})
+    expert = ScriptedExpert(env.scene)
+    actions = []
+    for _ in range(n_expert):
+        actions.append(np.asarray(expert.act(), dtype=np.float64))
+        env.step(actions[-1])
+    return actions + list(np.random.default_rng(0).uniform(-1, 1, (n_random, 7)))
+
+
+def _trajectory(robosuite_path: bool, actions, robot_mesh="lowpoly"):
+    env = TaskSuiteEnv(suite="libero_spatial", task=0, camera_size=48, robot_mesh=robot_mesh)
+    try:
+        obs, _ = env.reset(options={"init_state": 1})
+        env.scene.robosuite_observables = robosuite_path
+        out = [(env.scene.mj_data.qpos.copy(), env.scene.mj_data.qvel.copy(), obs)]
+        for a in actions:
+            obs = env.step(a)[0]
+            out.append((env.scene.mj_data.qpos.copy(), env.scene.mj_data.qvel.copy(), obs))
+        return out
+    finally:
+        env.close()
+
+
+@pytest.fixture(scope="module")
+def actions():
+    env = TaskSuiteEnv(suite="libero_spatial", task=0, obs_mode="proprio")
+    try:
+        return _actions(env, 70, 20)
+    finally:
+        env.close()
+
+
+def test_lean_control_and_skipped_observables_keep_physics_and_observations_identical(actions):
+    """``BDDLScene`` runs control substeps through ``LeanArmControl`` and skips robosuite's
+    observables; robosuite's own path must give the very same bits."""
+    lean, full = _trajectory(False, actions), _trajectory(True, actions)
+    assert len(lean) == len(full) == len(actions) + 1
+    for step, ((q1, v1, o1), (q2, v2, o2)) in enumerate(zip(lean, full, strict=True)):
+        assert np.array_equal(q1, q2), f"qpos differs at step {step}"
+        assert np.array_equal(v1, v2), f"qvel differs at step {step}"
+        for key in o1:
+            assert np.array_equal(o1[key], o2[key]), f"{key} differs at step {step}"
+    # the trajectory did exercise the gripper and moved the arm
+    assert np.ptp([q[7] for q, _, _ in lean]) > 0.01
+
+
+def test_fast_and_full_robot_meshes_keep_physics_identical_and_masks_agree_off_robot(actions):
+    env_low = TaskSuiteEnv(suite="libero_spatial", task=0, camera_size=64, robot_mesh="lowpoly")
+    env_full = TaskSuiteEnv(suite="libero_spatial", task=0, camera_size=64, robot_mesh="full")
+    try:
+        for env in (env_low, env_full):
+            env.reset(options={"init_state": 1})
+        checked = 0
+        for i, a in enumerate(actions):
+            env_low.step(a)
+            env_full.step(a)
+            assert np.array_equal(env_low.scene.mj_data.qpos, env_full.scene.mj_data.qpos), \
+                f"physics differs between render paths at step {i}"
+            if i % 15:
+                continue
+            model = env_low.scene.mj_model
+            robot = np.array([(model.body(b).name or "").startswith(ROBOT_PREFIXES)
+                              for b in range(model.nbody)] + [False])  # index -1: background
+            for cam in CAMERAS:
+                _, seg_low = env_low.renderer.render_depth_and_bodies(cam)
+                _, seg_full = env_full.renderer.render_depth_and_bodies(cam)
+                either_robot = robot[seg_low] | robot[seg_full]
+                agree = seg_low == seg_full
+                assert agree[~either_robot].all(), (
+                    f"{cam}, step {i}: masks differ off the robot at "
+                    f"{int((~agree & ~either_robot).sum())} pixels")
+                # the robot is drawn in both, with a similar silhouette
+                low, full = robot[seg_low].sum(), robot[seg_full].sum()
+                assert (low == 0) == (full == 0)
+                assert abs(int(low) - int(full)) <= 0.35 * max(low, full, 1)
+                checked += 1
+        assert checked >= 8
+    finally:
+        env_low.close()
+        env_full.close()
