@@ -47,11 +47,10 @@ def main(argv: list[str] | None = None) -> None:
         for mode in args.modes:
             cell = sweeps.Cell(mode, seed)
             stage2 = sweeps.train_cell(budget, cell, root)
-            records = sweeps.evaluate(budget, cell, stage2 / "last",
-                                      results / f"{cell.agent}_{budget.suite}.jsonl",
-                                      command, sweep="ablations")
-            mine = [r for r in records if r["train_seed"] == seed]
-            print(f"{cell.name}: {sum(r['success'] for r in mine)}/{len(mine)} successes")
+            out = results / f"ablation-sweep_{cell.agent}_{budget.suite}.jsonl"
+            records = sweeps.evaluate(budget, cell, stage2 / "last", out, command,
+                                      sweep="ablations")
+            print(f"{cell.name}: {sum(r['success'] for r in records)}/{len(records)} successes")
 
     # 2. the table, from every record of this sweep (mean ± std across seeds)
     records, problems = load_results(board)
@@ -63,7 +62,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"\n{board / 'ablations.md'} ({len(records)} records; {budget.statement()}):\n")
     print(pages["ablations.md"].split("\n\n")[3])
     if args.publish:
-        for path in sweeps.publish(results, Path(args.publish), "ablation-sweep_"):
+        for path in sweeps.publish(results, Path(args.publish)):
             print(f"wrote {path}")
 
 

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 from test_flowvla_train import synthetic  # noqa: F401  (the shared fixture)
 
+from flowvla_bench.harness.leaderboard import NOT_RUN, check
 from flowvla_bench.harness.results import episode_key, read_records
 from flowvla_bench.harness.sweeps import (
     Budget,
@@ -87,11 +88,11 @@ def test_publishing_twice_copies_whole_files_and_builds_the_same_leaderboard(tmp
            "command": "python scripts/ablation_sweep.py", "kind": "episode"}
     results = tmp_path / "sweep"
     results.mkdir()
-    (results / "flowvla_x.jsonl").write_text(json.dumps(rec) + "\n")
+    (results / "ablation-sweep_flowvla_x.jsonl").write_text(json.dumps(rec) + "\n")
     board = tmp_path / "board"
-    publish(results, board, "ablation-sweep_")
+    publish(results, board)
     first = (board / "ablations.md").read_text()
-    publish(results, board, "ablation-sweep_")
+    publish(results, board)
     assert (board / "ablations.md").read_text() == first
     assert len(read_records(board / "results" / "ablation-sweep_flowvla_x.jsonl").records) == 1
     assert "100.0% [" in first and "python scripts/ablation_sweep.py" in first
@@ -114,13 +115,12 @@ def run_sweep(cmd, timeout=600):
     return proc
 
 
-@pytest.mark.slow
 def test_ablation_sweep_killed_mid_way_resumes_without_recomputing_or_duplicating(
         synthetic, tmp_path):  # noqa: F811
     out = tmp_path / "sweeps"
     results = out / "ablations" / SUITE / "results"
-    first = results / f"flowvla_{SUITE}.jsonl"
-    cmd = sweep_command(synthetic, out, "--modes", "full", "no_cot", "grouped")
+    first = results / f"ablation-sweep_flowvla_{SUITE}.jsonl"
+    cmd = sweep_command(synthetic, out, "--modes", "full", "no_cot")
     proc = subprocess.Popen(cmd, cwd=REPO, start_new_session=True, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     deadline = time.time() + 400
@@ -128,9 +128,11 @@ def test_ablation_sweep_killed_mid_way_resumes_without_recomputing_or_duplicatin
         assert proc.poll() is None, "the sweep ended before it could be killed"
         assert time.time() < deadline, "the first cell took too long"
         time.sleep(0.2)
-    time.sleep(1.0)  # into the second cell's training
+    time.sleep(1.0)  # into the second cell (training, or the start of its evaluation)
     os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its eval workers
     proc.wait()
+    second = results / f"ablation-sweep_flowvla-no-cot_{SUITE}.jsonl"
+    assert not second.exists() or not read_records(second).records, "killed too late"
     full = out / "train" / SUITE / "tiny" / "full" / "frac1" / "seed0"
     stamps = {p: p.stat().st_mtime_ns for p in full.rglob("*") if p.is_file()}
     assert not (out / "ablations" / SUITE / "ablations.md").exists(), "killed before the end"
@@ -141,26 +143,42 @@ def test_ablation_sweep_killed_mid_way_resumes_without_recomputing_or_duplicatin
     log = done.stderr
     assert "full/frac1/seed0 stage 1: finished (3 steps), skipped" in log
     assert "full/frac1/seed0 stage 2: finished (3 steps), skipped" in log
-    assert "training" not in "\n".join(line for line in log.splitlines() if "full/" in line)
+    assert not [line for line in log.splitlines() if "full/" in line and ": training " in line]
+    assert log.count("1 already recorded, 0 to run") == 1, "full's episode is not rerun"
     records = [r for f in sorted(results.glob("*.jsonl")) for r in read_records(f).records]
-    assert sorted(r["agent"] for r in records) == ["flowvla", "flowvla-grouped",
-                                                   "flowvla-no-cot"], "one episode per cell"
+    assert sorted(r["agent"] for r in records) == ["flowvla", "flowvla-no-cot"], \
+        "one episode per cell"
     assert len({episode_key(r) for r in records}) == len(records)
     for r in records:  # provenance of every number
         assert r["command"].startswith("python ") and "ablation_sweep.py" in r["command"]
         assert r["checkpoint_hash"] and r["git_sha"] and r["data_hash"] and r["train_seed"] == 0
-    for mode in ("no_cot", "grouped"):  # the killed cell resumed: every step logged once
-        for stage in ("stage1-3", "stage2-3"):
-            steps = [r["step"] for r in read_log(full.parents[2] / mode / "frac1" / "seed0"
-                                                 / stage) if r["kind"] == "train"]
-            assert steps == [1, 2, 3], f"{mode} {stage}: {steps}"
+    for stage in ("stage1-3", "stage2-3"):  # the killed cell resumed: every step logged once
+        steps = [r["step"] for r in read_log(full.parents[2] / "no_cot" / "frac1" / "seed0"
+                                             / stage) if r["kind"] == "train"]
+        assert steps == [1, 2, 3], f"no_cot {stage}: {steps}"
     table = (out / "ablations" / SUITE / "ablations.md").read_text()
     rows = {line.split(" | ")[0] for line in table.splitlines() if "% [" in line}
-    assert rows == {"| full (`flowvla`)", "| no CoT (`flowvla-no-cot`)",
-                    "| grouped (`flowvla-grouped`)"}, table
-    assert "no flow loss (`flowvla-no-flow-loss`) | not run" in table
+    assert rows == {"| full (`flowvla`)", "| no CoT (`flowvla-no-cot`)"}, table
+    assert "| grouped (`flowvla-grouped`) | not run |" in table
 
-    again = run_sweep(cmd)  # a finished sweep: nothing to do, same table
-    assert "training" not in again.stderr.replace("stage 1: finished", "")
-    assert (out / "ablations" / SUITE / "ablations.md").read_text() == table
-    assert sum(len(read_records(f).records) for f in results.glob("*.jsonl")) == 3
+
+
+@pytest.mark.slow
+def test_ablation_sweep_of_all_four_modes_publishes_a_leaderboard_that_passes_check(
+        synthetic, tmp_path):  # noqa: F811
+    out, board = tmp_path / "sweeps", tmp_path / "leaderboards"
+    cmd = sweep_command(synthetic, out, "--publish", str(board))
+    run_sweep(cmd)
+    table = (board / "ablations.md").read_text()
+    assert table == (out / "ablations" / SUITE / "ablations.md").read_text()
+    assert NOT_RUN not in table.split("## How")[0], "all four modes have a result"
+    assert check(board) == [], "the published records carry provenance and the tables match"
+    per_seed = (board / "episodes.csv").read_text()
+    assert per_seed.count("flowvla") == 4 and "ci_low" in per_seed
+
+    again = run_sweep(cmd)  # a finished sweep: nothing to do, the same tables
+    assert ": training " not in again.stderr, "a finished sweep trained again"
+    assert again.stderr.count("1 already recorded, 0 to run") == 4, "or evaluated again"
+    assert (board / "ablations.md").read_text() == table and check(board) == []
+    results = out / "ablations" / SUITE / "results"
+    assert sum(len(read_records(f).records) for f in results.glob("*.jsonl")) == 4

@@ -32,7 +32,7 @@ import os
 import shlex
 import sys
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -113,7 +113,7 @@ class Budget:
         tasks = "all tasks" if self.tasks is None else f"tasks {self.tasks}"
         limit = f", step limit {self.max_steps}" if self.max_steps else ""
         return (f"config {self.config}, stage 1 {self.steps(1)} steps, stage 2 "
-                f"{self.steps(2)} steps, {self.trials} trials per task on {tasks}{limit}")
+                f"{self.steps(2)} steps, trials per task {self.trials} on {tasks}{limit}")
 
 
 def add_budget_args(p: argparse.ArgumentParser, default_out: str = "runs/sweeps") -> None:
@@ -210,8 +210,7 @@ def train_stage(budget: Budget, cell: Cell, stage: int, out: Path, init: Path | 
     steps = budget.steps(stage)
     spec = {"stage": stage, "suite": budget.suite, "config": budget.config, "mode": cell.mode,
             "seed": cell.seed, "data_fraction": cell.fraction, "steps": steps,
-            "batch_size": budget.batch_size, "eval_every": eval_every,
-            "data": str(budget.data_dir.resolve()), **budget.hashes,
+            "batch_size": budget.batch_size, "eval_every": eval_every, **budget.hashes,
             "init_hash": checkpoint_hash(init) if init else None}
     _claim(out, spec)
     done = trained_step(out)
@@ -282,13 +281,13 @@ def write_text(path: Path, text: str | bytes) -> None:
     os.replace(tmp, path)
 
 
-def publish(results: Path, board: Path, prefix: str) -> list[Path]:
-    """Copy the sweep's record files into ``board/results/<prefix><name>`` (whole files,
-    so publishing twice changes nothing) and rebuild the leaderboard."""
+def publish(results: Path, board: Path) -> list[Path]:
+    """Copy the sweep's record files into ``board/results/`` (whole files, replacing those of
+    the same name, so publishing twice changes nothing) and rebuild the leaderboard."""
     from flowvla_bench.harness.leaderboard import build
 
     for src in sorted(Path(results).glob("*.jsonl")):
-        write_text(Path(board) / "results" / f"{prefix}{src.name}", src.read_bytes())
+        write_text(Path(board) / "results" / src.name, src.read_bytes())
     return build(Path(board))
 
 
@@ -345,7 +344,3 @@ def records_summary(records: list[dict[str, Any]]) -> dict[str, list[str]]:
     """The provenance of a set of records, each field's distinct values."""
     keys = ("command", "git_sha", "train_git_sha", "data_hash", "version")
     return {k: sorted({str(r.get(k)) for r in records}) for k in keys}
-
-
-def budget_dict(budget: Budget) -> dict[str, Any]:
-    return {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(budget).items()}
