@@ -1,91 +1,148 @@
 """Environment throughput, side by side in one run (a benchmark, not a test).
 
-Compares stock robosuite ``Lift`` with two 128x128 cameras against our LIBERO-style env
-with cameras (observations rendered every step), with full robot meshes, and without
-cameras. Prints steps/s and ratios to stock.
+Stock robosuite ``Lift`` (Panda, OSC_POSE, 20 Hz, ``hard_reset=False``) with two 128x128
+cameras against our LIBERO-style env with both cameras rendered every step, with the
+low-poly (default) and the full robot meshes; then physics alone: ours, ours through
+robosuite's own controller and observable path, stock ``Lift``, and raw ``mujoco.mj_step``
+on our model (25 substeps per step: the limit). Each case runs in a fresh process
+(robosuite's EGL context and ``mujoco.Renderer``'s do not mix), ``--rounds`` times
+interleaved; the best round counts (contention only ever slows a round down).
 
-    python benchmarks/env_throughput.py [--steps 200] [--size 128]
+    python benchmarks/env_throughput.py [--steps 150] [--rounds 2] [--size 128]
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing
-import platform
+import os
 import time
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from flowvla_bench.provenance import git_sha
+STOCK = "stock robosuite Lift, 2 cameras"
+CASES = {
+    STOCK: "stock_cams",
+    "ours, 2 cameras (low-poly robot, default)": "ours_lowpoly",
+    "ours, 2 cameras (full robot meshes)": "ours_full",
+    "stock robosuite Lift, no cameras": "stock_physics",
+    "ours, no cameras, robosuite's control path": "ours_physics_robosuite",
+    "ours, no cameras": "ours_physics",
+}
 
 
-def stock_lift(size: int):
+def _stock(size: int, cameras: bool):
     import robosuite
 
     env = robosuite.make(
-        "Lift", robots="Panda", has_renderer=False, has_offscreen_renderer=True,
-        use_camera_obs=True, camera_names=["agentview", "robot0_eye_in_hand"],
+        "Lift", robots="Panda", has_renderer=False, has_offscreen_renderer=cameras,
+        use_camera_obs=cameras, camera_names=["agentview", "robot0_eye_in_hand"],
         camera_heights=size, camera_widths=size, control_freq=20, hard_reset=False)
     env.reset()
-    return env, lambda a: env.step(a), env.close
+    return env
 
 
-def ours(size: int, obs_mode: str, robot_mesh: str = "lowpoly"):
+def _ours(size: int, obs_mode: str, robot_mesh: str = "lowpoly", robosuite_path=False):
     from flowvla_bench.envs.task_env import TaskSuiteEnv
 
     env = TaskSuiteEnv(suite="libero_spatial", task=0, camera_size=size, obs_mode=obs_mode,
                        robot_mesh=robot_mesh)
-    env.reset(seed=0)
-    return env, lambda a: env.step(a), env.close
+    env.reset(seed=0, options={"init_state": 0})
+    env.scene.robosuite_observables = robosuite_path
+    return env
 
 
-CASES = {
-    "stock robosuite Lift, 2 cameras": lambda size: stock_lift(size),
-    "ours, 2 cameras (low-poly robot)": lambda size: ours(size, "rgb"),
-    "ours, 2 cameras (full robot meshes)": lambda size: ours(size, "rgb", "full"),
-    "ours, no cameras": lambda size: ours(size, "proprio"),
-}
+def measure(case: str, size: int, steps: int) -> dict:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from _common import quiet_logs, timed
 
+    quiet_logs()
+    import mujoco
 
-def measure(case: str, size: int, steps: int) -> float:
-    env, step, close = CASES[case](size)
-    rng = np.random.default_rng(0)
-    actions = rng.uniform(-0.3, 0.3, (steps, 7))
-    for a in actions[:10]:  # warm up
-        step(a)
-    start = time.perf_counter()
-    for a in actions:
-        step(a)
-    rate = steps / (time.perf_counter() - start)
-    close()
-    return rate
+    if case == "stock_cams":
+        env = _stock(size, True)
+    elif case == "stock_physics":
+        env = _stock(size, False)
+    elif case == "ours_lowpoly":
+        env = _ours(size, "rgb")
+    elif case == "ours_full":
+        env = _ours(size, "rgb", "full")
+    else:
+        env = _ours(size, "proprio", robosuite_path=case == "ours_physics_robosuite")
+    actions = iter(np.random.default_rng(0).uniform(-0.3, 0.3, (steps + 20, 7)))
+    wall, cpu = timed(lambda: env.step(next(actions)), steps, warmup=10)
+    out = {"steps": steps, "ms_per_step": wall * 1e3, "cpu_ms_per_step": cpu * 1e3}
+    if case == "ours_lowpoly":  # what one camera costs, alone
+        for cam in ("agentview", "robot0_eye_in_hand"):
+            w, c = timed(lambda cam=cam: env.renderer.render(cam), 40, warmup=3)
+            out[f"render_{cam}_ms"], out[f"render_{cam}_cpu_ms"] = w * 1e3, c * 1e3
+    if case == "ours_physics":  # the limit: raw mj_step on the same model, same substeps
+        m, d = env.scene.mj_model, env.scene.mj_data
+        substeps = int(round(env.scene.control_timestep / env.scene.model_timestep))
+
+        def raw():
+            for _ in range(substeps):
+                mujoco.mj_step(m, d)
+        w, c = timed(raw, steps, warmup=5)
+        out.update(raw_mj_step_ms=w * 1e3, raw_mj_step_cpu_ms=c * 1e3, substeps=substeps,
+                   ngeom=int(m.ngeom), nv=int(m.nv))
+    env.close()
+    return out
 
 
 def main() -> None:
+    from _common import machine, write
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--steps", type=int, default=150)
+    parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--size", type=int, default=128)
-    parser.add_argument("--json", help="also write the figures here")
     args = parser.parse_args()
-    # Each case in a fresh process, one after another: robosuite's own EGL context and
-    # mujoco.Renderer's do not mix in one process, and no case inherits another's state.
-    rates = {}
-    for case in CASES:
-        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-            rates[case] = pool.submit(measure, case, args.size, args.steps).result()
-    stock = rates["stock robosuite Lift, 2 cameras"]
-    sha = git_sha()
-    print(f"\nenv throughput, {args.size}x{args.size} cameras, {args.steps} steps, "
-          f"git {sha}, {platform.processor() or platform.machine()}\n")
-    print("| env | steps/s | vs stock |\n|---|---|---|")
-    for name, rate in rates.items():
-        print(f"| {name} | {rate:.1f} | {rate / stock:.2f}x |")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"git": sha, "size": args.size, "steps": args.steps, "rates": rates}, f,
-                      indent=2)
+    info = machine()
+    ctx = multiprocessing.get_context("spawn")
+    runs: dict[str, list[dict]] = {c: [] for c in CASES.values()}
+    for _ in range(args.rounds):
+        for case in CASES.values():
+            # stock Lift with cameras is ~10x slower: fewer steps keep the run short
+            steps = max(30, args.steps // 4) if case == "stock_cams" else args.steps
+            with ProcessPoolExecutor(1, mp_context=ctx) as pool:
+                runs[case].append(pool.submit(measure, case, args.size, steps).result())
+    best = {c: min(r, key=lambda x: x["ms_per_step"]) for c, r in runs.items()}
+    for c, r in runs.items():  # the best CPU time may come from another round
+        best[c]["cpu_ms_per_step"] = min(x["cpu_ms_per_step"] for x in r)
+    stock, stock_cpu = best["stock_cams"]["ms_per_step"], best["stock_cams"]["cpu_ms_per_step"]
+    rows = []
+    for name, case in CASES.items():
+        b = best[case]
+        rows.append({"env": name, "case": case, "steps_per_s": 1e3 / b["ms_per_step"],
+                     "ms_per_step": b["ms_per_step"], "cpu_ms_per_step": b["cpu_ms_per_step"],
+                     "vs_stock": stock / b["ms_per_step"],
+                     "vs_stock_cpu": stock_cpu / b["cpu_ms_per_step"]})
+    phys = best["ours_physics"]
+    rows.append({"env": f"raw mujoco.mj_step x{phys['substeps']} on our model (the limit)",
+                 "case": "raw_mj_step", "steps_per_s": 1e3 / phys["raw_mj_step_ms"],
+                 "ms_per_step": phys["raw_mj_step_ms"],
+                 "cpu_ms_per_step": phys["raw_mj_step_cpu_ms"],
+                 "vs_stock": stock / phys["raw_mj_step_ms"],
+                 "vs_stock_cpu": stock_cpu / phys["raw_mj_step_cpu_ms"]})
+    low = best["ours_lowpoly"]
+    record = {"machine": info, "size": args.size, "rounds": args.rounds, "rows": rows,
+              "runs": runs,
+              "render_ms": {k: v for k, v in low.items() if k.startswith("render_")},
+              "target": {"what": "ours, 2 cameras (default) >= 10x stock Lift, 2 cameras",
+                         "ratio": stock / low["ms_per_step"],
+                         "ratio_cpu": stock_cpu / low["cpu_ms_per_step"], "goal": 10.0},
+              "physics_vs_raw_mj_step": phys["ms_per_step"] / phys["raw_mj_step_ms"]}
+    path = write("env_throughput", record)
+    print(f"\nenv throughput, {args.size}x{args.size} cameras, git {info['git_sha']}, "
+          f"load {info['load_avg_start'][0]:.1f}\n")
+    print("| env | steps/s | ms/step (wall) | ms/step (CPU) | vs stock (wall) | vs stock (CPU) |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['env']} | {r['steps_per_s']:.1f} | {r['ms_per_step']:.2f} | "
+              f"{r['cpu_ms_per_step']:.2f} | {r['vs_stock']:.2f}x | {r['vs_stock_cpu']:.2f}x |")
+    print(f"\nwrote {path} ({time.strftime('%H:%M:%S')})")
 
 
 if __name__ == "__main__":

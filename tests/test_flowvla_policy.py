@@ -61,3 +61,24 @@ def test_agent_acts_for_one_episode_through_the_harness_runner(policy_ckpt, tmp_
     # be named here instead (exception, bad chunk shape, NaN)
     assert r["failure_reason"] == "step limit 20 reached", r["failure_reason"]
     assert r["steps"] == 20 and r["checkpoint_hash"]
+
+
+def test_lean_decoder_picks_the_same_tokens_as_the_hf_modules(policy_ckpt):
+    rng = np.random.default_rng(1)
+    frames = [rng.integers(0, 255, (128, 128, 3), dtype=np.uint8) for _ in range(3)]
+    tokens = {}
+    for decoder in ("lean", "hf"):
+        agent = FlowVLAPolicy(checkpoint=policy_ckpt, max_action_tokens=20, decoder=decoder)
+        agent.reset("push the red square right", {})
+        tokens[decoder] = []
+        for frame in frames:
+            agent.act({"agentview_rgb": frame, "eye_in_hand_rgb": frame, "proprio": np.zeros(8)})
+            tokens[decoder].append(agent.last_tokens)
+    assert tokens["lean"] == tokens["hf"]
+    ctx = list(range(3, 40))
+    agent.reset("push the red square right", {})
+    lean = FlowVLAPolicy(checkpoint=policy_ckpt).lean
+    lean.forward(agent.prefix.ids, 0)
+    with torch.inference_mode():
+        want = agent.model(input_ids=torch.tensor([agent.prefix.ids + ctx])).logits[:, -1]
+    assert torch.allclose(lean.forward(ctx, len(agent.prefix)), want, atol=1e-4)

@@ -93,3 +93,30 @@ def test_fast_and_full_robot_meshes_keep_physics_identical_and_masks_agree_off_r
     finally:
         env_low.close()
         env_full.close()
+
+
+def test_frustum_culling_leaves_every_image_and_mask_bit_identical(actions):
+    env = TaskSuiteEnv(suite="libero_spatial", task=0, camera_size=64)
+    try:
+        env.reset(options={"init_state": 1})
+        renderer = env.renderer
+        assert renderer.cull, "culling is on by default (no shadows, no reflections)"
+        culled_any = {cam: 0 for cam in CAMERAS}
+        for i, a in enumerate(actions):
+            env.step(a)
+            if i % 10:
+                continue
+            for cam in CAMERAS:
+                culled_any[cam] += len(renderer._outside(cam))
+                images, masks = [], []
+                for cull in (True, False):
+                    renderer.cull = cull
+                    images.append(renderer.render(cam))
+                    masks.append(renderer.render_depth_and_bodies(cam))
+                renderer.cull = True
+                assert np.array_equal(*images), f"{cam}, step {i}: culling changed the image"
+                assert np.array_equal(masks[0][1], masks[1][1]), f"{cam}, step {i}: mask"
+                assert np.array_equal(masks[0][0], masks[1][0]), f"{cam}, step {i}: depth"
+        assert culled_any["robot0_eye_in_hand"] > 0, "the wrist camera culls something"
+    finally:
+        env.close()

@@ -4,6 +4,12 @@ Rendering dominates CPU cost here (software GL), so shadows, reflections and MSA
 unless asked for, and the robot can be drawn with its low-poly collision meshes recoloured
 like its visual meshes (``robot_mesh="lowpoly"``, the default) instead of the 182k-triangle
 visual meshes (``robot_mesh="full"``). Neither choice touches physics.
+
+Geoms whose bounding sphere lies wholly outside a camera's view frustum are left out of
+that camera's scene (``cull=True``): llvmpipe transforms every vertex it is given, seen or
+not, and the wrist camera sees a small part of the scene. With shadows and reflections off
+nothing outside the frustum can change a pixel, so the images are bit-identical
+(``tests/test_render_paths.py``).
 """
 
 from __future__ import annotations
@@ -57,7 +63,7 @@ class SceneRenderer:
     """Renders named cameras of one MuJoCo model/data pair to upright uint8 images."""
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, height: int, width: int,
-                 robot_mesh: str = "lowpoly", reflections: bool = False):
+                 robot_mesh: str = "lowpoly", reflections: bool = False, cull: bool = True):
         if robot_mesh not in ROBOT_MESHES:
             raise ValueError(f"robot_mesh must be one of {ROBOT_MESHES}, got {robot_mesh!r}")
         make_fast(model)
@@ -80,6 +86,26 @@ class SceneRenderer:
         self._option.geomgroup[VISUAL_GROUP] = 1
         self._option.geomgroup[2] = 1
         self._reflections = reflections
+        self.cull = cull and not reflections and not model.light_castshadow.any()
+        self._cameras: dict[str, int] = {}
+
+    def _outside(self, camera: str) -> np.ndarray:
+        """Geoms whose bounding sphere is wholly outside the camera's frustum (side planes
+        and behind the camera; the near and far planes are not used, which only keeps more)."""
+        m, d = self.model, self.data
+        cam = self._cameras.get(camera)
+        if cam is None:
+            cam = self._cameras[camera] = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+        if cam < 0:
+            return np.zeros(0, dtype=np.int64)
+        local = (d.geom_xpos - d.cam_xpos[cam]) @ d.cam_xmat[cam].reshape(3, 3)
+        depth = -local[:, 2]  # MuJoCo cameras look down their -z axis
+        ty = np.tan(np.deg2rad(m.cam_fovy[cam]) / 2)
+        tx = ty * self.width / self.height
+        r = m.geom_rbound
+        out = ((np.abs(local[:, 0]) - tx * depth) / np.sqrt(1 + tx * tx) > r) | (
+            (np.abs(local[:, 1]) - ty * depth) / np.sqrt(1 + ty * ty) > r) | (depth < -r)
+        return np.flatnonzero(out & (r > 0) & (m.geom_group != HIDDEN_GROUP))
 
     @property
     def height(self) -> int:
@@ -90,7 +116,15 @@ class SceneRenderer:
         return self._renderer.width
 
     def _update(self, camera: str) -> None:
-        self._renderer.update_scene(self.data, camera=camera, scene_option=self._option)
+        # geom_group is read by mjv_updateScene only (never by physics): hide the geoms
+        # outside the frustum while the scene is built, then put the groups back
+        outside = self._outside(camera) if self.cull else np.zeros(0, dtype=np.int64)
+        groups = self.model.geom_group[outside].copy()
+        self.model.geom_group[outside] = HIDDEN_GROUP
+        try:
+            self._renderer.update_scene(self.data, camera=camera, scene_option=self._option)
+        finally:
+            self.model.geom_group[outside] = groups
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = self._reflections
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
 

@@ -3,8 +3,11 @@
 The context is the stage-2 sequence ``BOS L [v a]*(history-1) v_t <boa>``, built with
 the same span functions as training. The ``BOS L`` prefix is run once per episode and its
 KV cache kept; each ``act`` crops the cache back to the prefix, runs the rest in one
-forward pass and decodes greedily token by token over ``past_key_values`` (a lean loop:
-``generate()`` costs ~3 ms a token in Python overhead here). ``ActionOnly`` (an HF
+forward pass and decodes greedily token by token. By default (``decoder="lean"``) that
+runs through ``LeanLlama``: the checkpoint's own Llama weights in a static KV cache, about
+fifteen fused torch ops a layer (HF's module stack costs ~3 ms a token in Python overhead
+here, ``generate()`` more). ``decoder="hf"`` runs the HF module over ``past_key_values``;
+both pick the same tokens (``tests/test_flowvla_policy.py``). ``ActionOnly`` (an HF
 ``LogitsProcessor``, so ``generate()`` can use it too) allows only FAST tokens and
 ``<eoa>`` (not ``<eoa>`` first: a chunk has at least one token). The tokens are
 FAST-decoded (which de-normalises them), clipped to the action box, and the first
@@ -44,6 +47,85 @@ class ActionOnly(LogitsProcessor):
         return scores + self.mask.to(scores.device, scores.dtype)
 
 
+class LeanLlama:
+    """Inference-only forward of a ``LlamaForCausalLM`` (RMSNorm, RoPE, SwiGLU, no biases)
+    over a static KV cache: the same weights and arithmetic as HF's modules, fewer ops.
+
+    ``forward(ids, start)`` runs ``ids`` at positions ``start..`` (attending to the cached
+    ``0..start-1``), stores their keys and values, and returns the last position's logits.
+    Cropping the cache is just calling with a smaller ``start``.
+    """
+
+    def __init__(self, model: LlamaForCausalLM):
+        c = model.config
+        self.n_heads, self.n_kv = c.num_attention_heads, c.num_key_value_heads
+        self.head_dim = getattr(c, "head_dim", None) or c.hidden_size // self.n_heads
+        rope = getattr(c, "rope_parameters", None) or getattr(c, "rope_scaling", None) or {}
+        if rope.get("rope_type", "default") != "default" or c.hidden_act != "silu" or \
+                c.attention_bias or c.mlp_bias or self.n_kv != self.n_heads:
+            raise ValueError("LeanLlama covers default RoPE, SiLU, bias-free, full-head Llamas; "
+                             "use decoder='hf' for this checkpoint")
+        self.eps, self.dim = c.rms_norm_eps, c.hidden_size
+        self.max_len = c.max_position_embeddings
+        m = model.model
+        self.embed = m.embed_tokens.weight.detach()
+        self.layers = []
+        for layer in m.layers:
+            a, f = layer.self_attn, layer.mlp
+            self.layers.append((
+                layer.input_layernorm.weight.detach(),
+                torch.cat([a.q_proj.weight, a.k_proj.weight, a.v_proj.weight]).detach().T
+                .contiguous(),
+                a.o_proj.weight.detach().T.contiguous(),
+                layer.post_attention_layernorm.weight.detach(),
+                torch.cat([f.gate_proj.weight, f.up_proj.weight]).detach().T.contiguous(),
+                f.down_proj.weight.detach().T.contiguous(),
+            ))
+        self.norm = m.norm.weight.detach()
+        self.head = model.lm_head.weight.detach().T.contiguous()
+        inv_freq = m.rotary_emb.inv_freq.detach().float()
+        freqs = torch.outer(torch.arange(self.max_len, dtype=torch.float32), inv_freq)
+        emb = torch.cat([freqs, freqs], dim=-1)
+        scale = float(getattr(m.rotary_emb, "attention_scaling", 1.0))
+        self.cos, self.sin = emb.cos() * scale, emb.sin() * scale
+        shape = (len(self.layers), self.n_heads, self.max_len, self.head_dim)
+        self.k_cache = torch.zeros(shape, dtype=self.embed.dtype)
+        self.v_cache = torch.zeros(shape, dtype=self.embed.dtype)
+        self.ff = self.layers[0][5].shape[0]
+
+    def _rope(self, x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
+        half = self.head_dim // 2
+        rotated = torch.cat([-x[..., half:], x[..., :half]], dim=-1)
+        return x * cos + rotated * sin
+
+    @torch.inference_mode()
+    def forward(self, ids: list[int], start: int) -> torch.Tensor:
+        n = len(ids)
+        end = start + n
+        if end > self.max_len:
+            raise ValueError(f"context of {end} tokens exceeds max_positions {self.max_len}")
+        h, d, nh, hd = self.n_heads, self.dim, self.n_heads, self.head_dim
+        x = self.embed[torch.tensor(ids)]  # (n, d)
+        cos, sin = self.cos[start:end], self.sin[start:end]
+        mask = None
+        if n > 1:  # causal within the new tokens; everything cached is visible
+            mask = torch.ones(n, end, dtype=torch.bool).tril(start)
+        for i, (w_in, w_qkv, w_o, w_post, w_gu, w_down) in enumerate(self.layers):
+            y = torch.nn.functional.rms_norm(x, (d,), w_in, self.eps)
+            qkv = (y @ w_qkv).view(n, 3, nh, hd).transpose(0, 2)  # (nh, 3, n, hd)
+            q = self._rope(qkv[:, 0], cos, sin)
+            self.k_cache[i, :, start:end] = self._rope(qkv[:, 1], cos, sin)
+            self.v_cache[i, :, start:end] = qkv[:, 2]
+            att = torch.nn.functional.scaled_dot_product_attention(
+                q, self.k_cache[i, :, :end], self.v_cache[i, :, :end], attn_mask=mask)
+            x = x + att.transpose(0, 1).reshape(n, h * hd) @ w_o
+            y = torch.nn.functional.rms_norm(x, (d,), w_post, self.eps)
+            gate, up = (y @ w_gu).split(self.ff, dim=-1)
+            x = x + (torch.nn.functional.silu(gate) * up) @ w_down
+        x = torch.nn.functional.rms_norm(x[-1:], (d,), self.norm, self.eps)
+        return x @ self.head  # (1, vocab)
+
+
 class FlowVLAPolicy:
     """Agent interface (``reset``/``act``) over a stage-2 FlowVLA checkpoint directory."""
 
@@ -51,16 +133,19 @@ class FlowVLAPolicy:
 
     def __init__(self, checkpoint: Path | None = None, mode: str | None = None,
                  execute: int | None = None, max_action_tokens: int = 64,
-                 threads: int | None = 1):
+                 threads: int | None = 1, decoder: str = "lean"):
         from flowvla_bench.models.fast import FASTTokenizer
         from flowvla_bench.models.vq import VQTokenizer
 
         if checkpoint is None:
             raise ValueError("the FlowVLA agent needs a checkpoint: a stage-2 checkpoint "
                              "directory (flowvla-bench train --stage 2 ... writes <out>/last)")
+        if decoder not in ("lean", "hf"):
+            raise ValueError(f"decoder must be 'lean' or 'hf', got {decoder!r}")
         if threads:
             torch.set_num_threads(threads)
         self.model, self.cfg, self.vocab, data = load_checkpoint(checkpoint)
+        self.lean = LeanLlama(self.model) if decoder == "lean" else None
         meta = data["meta"]
         if data["stage"] != 2:
             raise CheckpointError(f"{checkpoint}: a stage-{data['stage']} checkpoint; the "
@@ -97,11 +182,14 @@ class FlowVLAPolicy:
     def reset(self, instruction: str, task_info: dict[str, Any] | None = None) -> None:
         text = self.vocab.encode_text(instruction, self.cfg.max_text_tokens)
         self.prefix = S.prefix(self.vocab, text)
+        self.history = []
+        if self.lean is not None:
+            self.lean.forward(self.prefix.ids, 0)
+            return
         self.cache = DynamicCache()
         with torch.inference_mode():
             self.model(input_ids=torch.tensor([self.prefix.ids]), **{CACHE_KW: self.cache},
                        use_cache=True)
-        self.history = []
 
     def _observation(self, obs: dict[str, np.ndarray]) -> S.Sequence:
         images = [obs[f"{self.cfg.camera}_rgb"]]
@@ -117,6 +205,8 @@ class FlowVLAPolicy:
     @torch.inference_mode()
     def generate(self, context: list[int]) -> list[int]:
         """Greedy action tokens after ``prefix + context`` (which ends with ``<boa>``)."""
+        if self.lean is not None:
+            return self._generate_lean(context)
         extra = self.cache.get_seq_length() - len(self.prefix)
         if extra:  # negative: "remove this many" in both transformers 4.x and 5.x
             self.cache.crop(-extra)
@@ -130,6 +220,21 @@ class FlowVLAPolicy:
             out.append(token)
             logits = self.model(input_ids=torch.tensor([[token]]), **{CACHE_KW: self.cache},
                                 use_cache=True).logits[:, -1]
+        return out
+
+    def _generate_lean(self, context: list[int]) -> list[int]:
+        pos = len(self.prefix)
+        logits = self.lean.forward(context, pos)
+        pos += len(context)
+        out: list[int] = []
+        for i in range(self.max_action_tokens):
+            token = int((self.processor if i else self.first)(None, logits).argmax(-1))
+            if token == self.vocab.eoa:
+                break
+            out.append(token)
+            if i + 1 < self.max_action_tokens:  # the last token's logits are never read
+                logits = self.lean.forward([token], pos)
+                pos += 1
         return out
 
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:

@@ -1,0 +1,162 @@
+"""Render ``benchmarks/results/*.json`` into ``benchmarks/RESULTS.md`` (never edit it by hand).
+
+    python benchmarks/results_md.py
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+RESULTS, OUT = HERE / "results", HERE / "RESULTS.md"
+
+
+def _machine(m: dict) -> str:
+    load = m.get("load_avg_start", [0, 0, 0])
+    end = m.get("load_avg_end", [float("nan")])
+    return (f"_{m.get('date', '?')}, git `{m.get('git_sha', '?')}`, {m.get('cpu', '?')}, "
+            f"{m.get('cores', '?')} cores, torch {m.get('torch', '?')}, mujoco "
+            f"{m.get('mujoco', '?')}, MUJOCO_GL={m.get('mujoco_gl')}; load average "
+            f"{load[0]:.1f} at start, {end[0]:.1f} at end (2 cores: above 2 means "
+            f"contention)._")
+
+
+def _verdict(value: float, goal: float, higher_is_better: bool) -> str:
+    met = value >= goal if higher_is_better else value <= goal
+    return "**met**" if met else "**missed**"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header),
+            *("| " + " | ".join(r) + " |" for r in rows)]
+
+
+def env_section(r: dict) -> list[str]:
+    t = r["target"]
+    rows = [[x["env"], f"{x['steps_per_s']:.1f}", f"{x['ms_per_step']:.2f}",
+             f"{x['cpu_ms_per_step']:.2f}", f"{x['vs_stock']:.2f}x", f"{x['vs_stock_cpu']:.2f}x"]
+            for x in r["rows"]]
+    by = {x["case"]: x for x in r["rows"]}
+    low, phys = by["ours_lowpoly"], by["ours_physics"]
+    rend = r["render_ms"]
+    cams = sum(v for k, v in rend.items() if k.endswith("_cpu_ms"))
+    lines = [f"## Environment throughput (`env_throughput.py`, {r['size']}² cameras)", "",
+             _machine(r["machine"]), "",
+             *_table(["env", "steps/s", "ms/step (wall)", "ms/step (CPU)", "vs stock (wall)",
+                      "vs stock (CPU)"], rows), "",
+             f"- Target: {t['what']}: **{t['ratio']:.1f}x** wall, {t['ratio_cpu']:.1f}x CPU "
+             f"(goal {t['goal']:.0f}x): {_verdict(t['ratio'], t['goal'], True)}.",
+             f"- Physics only: {phys['cpu_ms_per_step']:.2f} ms CPU per step against "
+             f"{by['raw_mj_step']['cpu_ms_per_step']:.2f} ms for raw `mj_step` on the same "
+             f"model ({phys['cpu_ms_per_step'] / by['raw_mj_step']['cpu_ms_per_step']:.2f}x the "
+             f"limit); robosuite's own controller path costs "
+             f"{by['ours_physics_robosuite']['cpu_ms_per_step']:.2f} ms.",
+             f"- Where a camera step goes (CPU ms): physics {phys['cpu_ms_per_step']:.2f}, "
+             f"both renders {cams:.2f} (" + ", ".join(
+                 f"{k[7:-7]} {v:.2f}" for k, v in rend.items() if k.endswith("_cpu_ms"))
+             + f"); measured total {low['cpu_ms_per_step']:.2f}.", ""]
+    return lines
+
+
+def eval_section(r: dict) -> list[str]:
+    rows = [[x["agent"], str(x["workers"]), str(x["episodes"]), f"{x['mean_steps']:.0f}",
+             f"{x['success']:.2f}", f"{x['run_ep_per_h']:.0f}", f"{x['steady_ep_per_h']:.0f}",
+             f"{x['ms_per_env_step']:.1f}", f"{x['projected_protocol_min']:.0f}"]
+            for x in r["rows"]]
+    lines = [f"## Evaluation throughput (`eval_throughput.py`, {r['suite']})", "",
+             _machine(r["machine"]), "", f"FlowVLA-mini checkpoint: `{r['checkpoint']}`.", "",
+             *_table(["agent", "workers", "episodes", "mean steps", "success", "ep/h (run)",
+                      "ep/h (steady)", "ms / env step", "projected 40x50 protocol (min)"], rows),
+             ""]
+    if r.get("target"):
+        t = r["target"]
+        lines.append(f"- Target: {t['what']}: **{t['projected_min']:.0f} min** with "
+                     f"{t['workers']} worker(s): {_verdict(t['projected_min'], t['goal'], False)}.")
+    if r.get("flowvla_worker"):
+        w = r["flowvla_worker"]
+        lines.append(f"- Peak RSS of one eval worker with the FlowVLA-mini agent: "
+                     f"**{w['peak_rss_mb']:.0f} MiB** (goal 1536 MiB): "
+                     f"{_verdict(w['peak_rss_mb'], 1536, False)}; "
+                     f"{w['rss_after_agent_load_mb']:.0f} MiB after loading the agent.")
+    return lines + [""]
+
+
+def train_section(r: dict) -> list[str]:
+    rows = [[x["config"], str(x["stage"]), str(x["threads"]), f"{x['tokens_per_step']:.0f}",
+             f"{x['tokens_per_s']:.0f}", f"{x['s_per_step']:.2f}", f"{x['startup_s']:.0f}",
+             f"{x['peak_rss_mb']:.0f}"] for x in r["rows"]]
+    lines = ["## Training throughput (`train_throughput.py`)", "", _machine(r["machine"]), "",
+             *_table(["config", "stage", "threads", "tokens / step", "tokens / s", "s / step",
+                      "start-up (s)", "peak RSS (MiB)"], rows), ""]
+    p = r.get("mini_projection")
+    if p:
+        lines += [f"- One mini stage 1 + stage 2 ({p['steps_per_stage']} steps each, best "
+                  f"thread count per stage {p['threads']}): **{p['minutes']:.0f} min** "
+                  f"(goal {p['goal_min']:.0f}): {_verdict(p['minutes'], p['goal_min'], False)}.",
+                  f"- Peak RSS of mini training: **{p['peak_rss_mb']:.0f} MiB** (goal "
+                  f"{p['rss_goal_mb']} MiB): "
+                  f"{_verdict(p['peak_rss_mb'], p['rss_goal_mb'], False)}."]
+    return lines + [""]
+
+
+def latency_section(r: dict) -> list[str]:
+    rows = [[x["config"], f"{x['params_m']:.2f}M", x["decoder"], str(x["history"]),
+             str(x["context_tokens"]), str(x["threads"]), f"{x['ms_per_chunk']:.1f}",
+             f"{x['cpu_ms_per_chunk']:.1f}", f"{x['cpu_ms_per_token']:.2f}",
+             f"{x['vq_encode_cpu_ms']:.1f}", f"{x['one_token_chunk_cpu_ms']:.1f}",
+             f"{x['peak_rss_mb']:.0f}"] for x in r["rows"]]
+    lines = [f"## Inference latency (`inference_latency.py`, {r['tokens_per_chunk']} tokens "
+             "per chunk)", "", _machine(r["machine"]), "",
+             *_table(["config", "params", "decoder", "history", "context tokens", "threads",
+                      "ms / chunk (wall)", "ms / chunk (CPU)", "ms / token (CPU)",
+                      "VQ encode (CPU ms)", "1-token chunk (CPU ms)", "peak RSS (MiB)"], rows),
+             ""]
+    t = r.get("target")
+    if t:
+        lines.append(f"- Target: {t['what']}: **{t['ms']:.1f} ms** wall, {t['cpu_ms']:.1f} ms "
+                     f"CPU: {_verdict(t['cpu_ms'], t['goal'], False)}.")
+    by = {(x["config"], x["decoder"], x["threads"]): x for x in r["rows"]}
+    for cfg in ("tiny", "mini"):
+        lean, hf = by.get((cfg, "lean", 1)), by.get((cfg, "hf", 1))
+        if lean and hf:
+            chunk = hf["cpu_ms_per_chunk"] / lean["cpu_ms_per_chunk"]
+            token = hf["cpu_ms_per_token"] / max(lean["cpu_ms_per_token"], 1e-9)
+            lines.append(f"- {cfg}: the lean decoder is {chunk:.1f}x faster per chunk than "
+                         f"HF's modules (CPU time), {token:.1f}x per token.")
+    return lines + [""]
+
+
+def profile_section(r: dict) -> list[str]:
+    lines = ["## Profiles (`profile_hotspots.py`, pyinstrument)", "", _machine(r["machine"]), ""]
+    for name, prof in r["profiles"].items():
+        lines += [f"### {name}", "", f"{prof['calls']} calls, {prof['ms_per_call']:.1f} ms "
+                  "each (wall, under the load above); share of samples by function:", "",
+                  *_table(["function", "share"], [[f"`{f}`", f"{s:.0%}"]
+                                                  for f, s in prof["top"]]), ""]
+    return lines
+
+
+SECTIONS = {"env_throughput": env_section, "eval_throughput": eval_section,
+            "train_throughput": train_section, "inference_latency": latency_section,
+            "profile_hotspots": profile_section}
+
+
+def main() -> None:
+    lines = ["# Benchmark results", "",
+             "Generated by `python benchmarks/results_md.py` from `benchmarks/results/*.json`; "
+             "do not edit. The machine has 2 cores shared with other jobs, so each section "
+             "states the load average, and times are given as wall and as CPU time of the "
+             "measuring process.", ""]
+    for name, render in SECTIONS.items():
+        path = RESULTS / f"{name}.json"
+        if path.is_file():
+            lines += render(json.loads(path.read_text()))
+        else:
+            lines += [f"## {name}", "", f"_not run yet: python benchmarks/{name}.py_", ""]
+    OUT.write_text("\n".join(lines).rstrip() + "\n")
+    print(f"wrote {OUT}")
+
+
+if __name__ == "__main__":
+    main()
