@@ -73,7 +73,12 @@ def curves(records: list[dict]) -> pd.DataFrame:
 
 
 def plot(table: pd.DataFrame, path: Path, title: str) -> None:
-    import matplotlib
+    try:
+        import matplotlib
+    except ImportError as exc:
+        raise SystemExit(f"{path.name} needs matplotlib (pip install matplotlib); the CSV "
+                         "is written, and rerunning after the install redoes only the plot"
+                         ) from exc
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
