@@ -27,7 +27,8 @@ def _success_hook(args):
         n = len(get_suite(args.suite).task_files)
         records = run(RunConfig(spec=spec, suite=args.suite, tasks=list(range(n)),
                                 trials=args.eval_trials, workers=args.eval_workers,
-                                out=ckpt / "eval.jsonl", command=f"train --eval-every {step}"))
+                                out=ckpt.parent / f"eval_{ckpt.name}.jsonl",
+                                command=f"train --eval-every {step}"))
         return {"success": sum(r["success"] for r in records) / len(records),
                 "episodes": len(records)}
 
