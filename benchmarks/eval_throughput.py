@@ -12,8 +12,11 @@ episode timed while the other workers ran). The projection takes the steady seco
 env step (agent included) times the protocol's steps: 10 tasks x 50 trials per suite, each
 episode ``10 + f x limit`` steps, with ``f`` the measured mean fraction of the step limit
 used (1.0 for an agent that never succeeds) and the suites' limits (220, 280, 300, 520).
-The peak RSS of one eval worker with the FlowVLA-mini agent is measured in a fresh process
-that builds a worker exactly as the runner does and plays one episode.
+Wall times on a shared box mostly measure the other jobs, so each agent also plays one
+episode in a fresh process that builds a worker exactly as the runner does, timing that
+process's CPU per env step; the *CPU projection* is the protocol's steps x that cost / 2
+workers (an idle 2-core machine, perfect scaling). The same process gives the peak RSS of
+one eval worker (for FlowVLA-mini: the memory target).
 
     python benchmarks/eval_throughput.py [--episodes 2] [--workers 1,2]
         [--checkpoint runs/flowvla/mini/libero_spatial/full/stage2/last]
@@ -68,22 +71,29 @@ def run_agent(agent: str, checkpoint: str | None, suite: str, episodes: int, wor
             "failure_reasons": sorted({str(r["failure_reason"]) for r in records})}
 
 
-def worker_rss(checkpoint: str, suite: str, max_steps: int) -> dict:
-    """One eval worker as the runner builds it (FlowVLA agent, env, GL context), one episode."""
+def worker_cpu(agent: str, checkpoint: str | None, suite: str) -> dict:
+    """One eval worker as the runner builds it (agent, env, GL context), one episode:
+    CPU seconds per env step (agent included) and peak RSS."""
     from _common import peak_rss_mb
 
     from flowvla_bench.envs.suites import get_suite
     from flowvla_bench.harness.agent import load_spec
-    from flowvla_bench.harness.episode import EpisodeJob
+    from flowvla_bench.harness.episode import EpisodeJob, step_limit
     from flowvla_bench.harness.runner import EpisodeWorker
 
-    worker = EpisodeWorker(load_spec("flowvla", checkpoint=checkpoint), threads=1)
+    worker = EpisodeWorker(load_spec(agent, checkpoint=checkpoint), threads=1)
     after_load = peak_rss_mb()
-    outcome = worker.run(EpisodeJob(suite, 0, 0, None, 0, max_steps))
+    job = EpisodeJob(suite, 0, 0, None, 0, step_limit(get_suite(suite)))
+    worker.run(job)  # builds the env (and warms up) outside the timed episode
+    job = EpisodeJob(suite, 0, 1, None, 1, job.max_steps)
+    cpu, wall = time.process_time(), time.perf_counter()
+    outcome = worker.run(job)
+    cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
     worker.close()
-    get_suite(suite)
-    return {"peak_rss_mb": peak_rss_mb(), "rss_after_agent_load_mb": after_load,
-            "steps": outcome.steps, "wall_s": outcome.wall_s}
+    steps = outcome.steps + NOOP
+    return {"agent": agent, "steps": outcome.steps, "cpu_ms_per_env_step": cpu / steps * 1e3,
+            "wall_ms_per_env_step": wall / steps * 1e3, "peak_rss_mb": peak_rss_mb(),
+            "rss_after_agent_load_mb": after_load}
 
 
 def main() -> None:
@@ -98,7 +108,6 @@ def main() -> None:
                    help="FlowVLA stage-2 checkpoint (flowvla-bench train --stage 2 writes "
                         "<out>/last; its VQ and FAST are found through its meta.json)")
     p.add_argument("--max-steps", type=int, help="cap episodes (default: the suite's limit)")
-    p.add_argument("--rss-steps", type=int, default=60)
     a = p.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     quiet_logs()
@@ -118,12 +127,20 @@ def main() -> None:
             print(f"{agent} x{w}: {r['episodes']} episodes, {r['mean_steps']:.0f} steps each, "
                   f"{r['steady_ep_per_h']:.0f} ep/h steady, {r['ms_per_env_step']:.1f} ms/step, "
                   f"protocol {r['projected_protocol_min']:.0f} min", flush=True)
-    rss = None
-    if "flowvla" in agents:
+    cpu = {}
+    for agent in agents:
+        ckpt = a.checkpoint if agent.startswith("flowvla") else None
         with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-            rss = pool.submit(worker_rss, a.checkpoint, a.suite, a.rss_steps).result()
+            cpu[agent] = pool.submit(worker_cpu, agent, ckpt, a.suite).result()
+    for r in rows:
+        c = cpu[r["agent"]]
+        r["cpu_ms_per_env_step"] = c["cpu_ms_per_env_step"]
+        r["cpu_projected_protocol_min"] = (r["projected_protocol_min"] / r["ms_per_env_step"]
+                                           * c["cpu_ms_per_env_step"] / 2)
+    rss = cpu.get("flowvla")
     best = min((r for r in rows if r["agent"] == "flowvla"),
                key=lambda r: r["projected_protocol_min"], default=None)
+    # the CPU projection is per agent (2 workers on 2 idle cores), the same in every row
     record = {"machine": info, "suite": a.suite, "checkpoint": a.checkpoint,
               "protocol": {"tasks_per_suite": TASKS, "trials": TRIALS, "noop_steps": NOOP,
                            "limits": PROTOCOL_LIMITS},
@@ -131,14 +148,17 @@ def main() -> None:
     if best is not None:
         record["target"] = {"what": "full 40 x 50 protocol, FlowVLA-mini, <= 60 min",
                             "projected_min": best["projected_protocol_min"],
-                            "workers": best["workers"], "goal": 60.0}
+                            "workers": best["workers"], "goal": 60.0,
+                            "cpu_projected_min": best["cpu_projected_protocol_min"]}
     print("\n| agent | workers | episodes | mean steps | success | ep/h (run) | ep/h (steady) "
-          "| ms / env step | projected 40x50 protocol |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "| ms / env step | CPU ms / env step | 40x50 protocol (wall) | (CPU, 2 idle cores) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['agent']} | {r['workers']} | {r['episodes']} | {r['mean_steps']:.0f} | "
               f"{r['success']:.2f} | {r['run_ep_per_h']:.0f} | {r['steady_ep_per_h']:.0f} | "
-              f"{r['ms_per_env_step']:.1f} | {r['projected_protocol_min']:.0f} min |")
+              f"{r['ms_per_env_step']:.1f} | {r['cpu_ms_per_env_step']:.1f} | "
+              f"{r['projected_protocol_min']:.0f} min | "
+              f"{r['cpu_projected_protocol_min']:.0f} min |")
     if rss:
         print(f"\nFlowVLA-mini eval worker peak RSS: {rss['peak_rss_mb']:.0f} MiB")
     print(f"wrote {write('eval_throughput', record)}")

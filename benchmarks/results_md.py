@@ -46,7 +46,9 @@ def env_section(r: dict) -> list[str]:
              *_table(["env", "steps/s", "ms/step (wall)", "ms/step (CPU)", "vs stock (wall)",
                       "vs stock (CPU)"], rows), "",
              f"- Target: {t['what']}: **{t['ratio']:.1f}x** wall, {t['ratio_cpu']:.1f}x CPU "
-             f"(goal {t['goal']:.0f}x): {_verdict(t['ratio'], t['goal'], True)}.",
+             f"(goal {t['goal']:.0f}x): {_verdict(t['ratio'], t['goal'], True)} on wall time, "
+             f"{_verdict(t['ratio_cpu'], t['goal'], True)} on CPU time (the stricter, "
+             "contention-robust reading).",
              f"- Physics only: {phys['cpu_ms_per_step']:.2f} ms CPU per step against "
              f"{by['raw_mj_step']['cpu_ms_per_step']:.2f} ms for raw `mj_step` on the same "
              f"model ({phys['cpu_ms_per_step'] / by['raw_mj_step']['cpu_ms_per_step']:.2f}x the "
@@ -62,17 +64,29 @@ def env_section(r: dict) -> list[str]:
 def eval_section(r: dict) -> list[str]:
     rows = [[x["agent"], str(x["workers"]), str(x["episodes"]), f"{x['mean_steps']:.0f}",
              f"{x['success']:.2f}", f"{x['run_ep_per_h']:.0f}", f"{x['steady_ep_per_h']:.0f}",
-             f"{x['ms_per_env_step']:.1f}", f"{x['projected_protocol_min']:.0f}"]
+             f"{x['ms_per_env_step']:.1f}", f"{x['cpu_ms_per_env_step']:.1f}",
+             f"{x['projected_protocol_min']:.0f}", f"{x['cpu_projected_protocol_min']:.0f}"]
             for x in r["rows"]]
     lines = [f"## Evaluation throughput (`eval_throughput.py`, {r['suite']})", "",
              _machine(r["machine"]), "", f"FlowVLA-mini checkpoint: `{r['checkpoint']}`.", "",
              *_table(["agent", "workers", "episodes", "mean steps", "success", "ep/h (run)",
-                      "ep/h (steady)", "ms / env step", "projected 40x50 protocol (min)"], rows),
+                      "ep/h (steady)", "ms / env step", "CPU ms / env step",
+                      "40x50 protocol, wall (min)", "40x50 protocol, CPU on 2 idle cores (min)"],
+                     rows),
              ""]
     if r.get("target"):
         t = r["target"]
-        lines.append(f"- Target: {t['what']}: **{t['projected_min']:.0f} min** with "
-                     f"{t['workers']} worker(s): {_verdict(t['projected_min'], t['goal'], False)}.")
+        lines.append(f"- Target: {t['what']}: **{t['projected_min']:.0f} min** from wall time "
+                     f"with {t['workers']} worker(s) on this loaded box: "
+                     f"{_verdict(t['projected_min'], t['goal'], False)}; "
+                     f"**{t['cpu_projected_min']:.0f} min** from CPU time on 2 idle cores: "
+                     f"{_verdict(t['cpu_projected_min'], t['goal'], False)}.")
+    cpu = {x["agent"]: x.get("cpu_ms_per_env_step") for x in r["rows"]}
+    if cpu.get("flowvla") and cpu.get("random"):
+        lines.append(f"- Where FlowVLA-mini's {cpu['flowvla']:.1f} CPU ms per env step go: "
+                     f"{cpu['random']:.1f} ms is the env without cameras (the random agent's "
+                     f"cost), {cpu['flowvla'] - cpu['random']:.1f} ms the agent's chunks and "
+                     "the keyframe renders (one pair per chunk of 10 steps).")
     if r.get("flowvla_worker"):
         w = r["flowvla_worker"]
         lines.append(f"- Peak RSS of one eval worker with the FlowVLA-mini agent: "
@@ -117,6 +131,14 @@ def latency_section(r: dict) -> list[str]:
         lines.append(f"- Target: {t['what']}: **{t['ms']:.1f} ms** wall, {t['cpu_ms']:.1f} ms "
                      f"CPU: {_verdict(t['cpu_ms'], t['goal'], False)}.")
     by = {(x["config"], x["decoder"], x["threads"]): x for x in r["rows"]}
+    for cfg in ("tiny", "mini"):
+        x = by.get((cfg, "lean", 1))
+        if x:
+            prefill = x["one_token_chunk_cpu_ms"] - x["vq_encode_cpu_ms"]
+            decode = x["cpu_ms_per_token"] * (x["tokens"] - 1)
+            lines.append(f"- {cfg} (lean, CPU ms): VQ encode {x['vq_encode_cpu_ms']:.1f} + "
+                         f"prefill of {x['context_tokens']} context tokens and the first "
+                         f"token {prefill:.1f} + {x['tokens'] - 1} more tokens {decode:.1f}.")
     for cfg in ("tiny", "mini"):
         lean, hf = by.get((cfg, "lean", 1)), by.get((cfg, "hf", 1))
         if lean and hf:
