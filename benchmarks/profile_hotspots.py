@@ -23,14 +23,15 @@ MINI = "runs/flowvla/mini/libero_spatial/full/stage2/last"
 def _top(session, n: int) -> list[tuple[str, float]]:
     self_time: dict[str, float] = defaultdict(float)
 
-    def walk(frame):
-        name = f"{frame.function} ({Path(frame.file_path_short or '?').name})"
-        self_time[name] += frame.self_time
+    def walk(frame, parent: str):
+        # pyinstrument keeps a frame's own time in a synthetic "[self]" child
+        name = (parent if frame.function.startswith("[")
+                else f"{frame.function} ({Path(frame.file_path_short or '?').name})")
+        self_time[name] += frame.time - sum(c.time for c in frame.children)
         for child in frame.children:
-            walk(child)
+            walk(child, name)
 
-    root = session.root_frame()
-    walk(root)
+    walk(session.root_frame(), "?")
     total = sum(self_time.values()) or 1.0
     return [(k, v / total) for k, v in sorted(self_time.items(), key=lambda kv: -kv[1])[:n]]
 

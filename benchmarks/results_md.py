@@ -104,6 +104,12 @@ def train_section(r: dict) -> list[str]:
              *_table(["config", "stage", "threads", "tokens / step", "tokens / s", "s / step",
                       "start-up (s)", "peak RSS (MiB)"], rows), ""]
     p = r.get("mini_projection")
+    mini1 = [x for x in r["rows"] if x["config"] == "mini" and x["threads"] == 1]
+    if p and mini1:
+        busy = sum(x["cpu_s"] for x in mini1) / sum(x["wall_s"] for x in mini1)
+        lines.append(f"- At 1 thread the trainer got {busy:.0%} of a core (CPU / wall time); "
+                     f"on an idle core the projection scales to about "
+                     f"{p['minutes'] * busy:.0f} min.")
     if p:
         lines += [f"- One mini stage 1 + stage 2 ({p['steps_per_stage']} steps each, best "
                   f"thread count per stage {p['threads']}): **{p['minutes']:.0f} min** "

@@ -92,6 +92,7 @@ class LeanLlama:
         self.k_cache = torch.zeros(shape, dtype=self.embed.dtype)
         self.v_cache = torch.zeros(shape, dtype=self.embed.dtype)
         self.ff = self.layers[0][5].shape[0]
+        self.scale = self.head_dim ** -0.5
 
     def _rope(self, x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
         half = self.head_dim // 2
@@ -116,8 +117,12 @@ class LeanLlama:
             q = self._rope(qkv[:, 0], cos, sin)
             self.k_cache[i, :, start:end] = self._rope(qkv[:, 1], cos, sin)
             self.v_cache[i, :, start:end] = qkv[:, 2]
-            att = torch.nn.functional.scaled_dot_product_attention(
-                q, self.k_cache[i, :, :end], self.v_cache[i, :, :end], attn_mask=mask)
+            keys, values = self.k_cache[i, :, :end], self.v_cache[i, :, :end]
+            if n == 1:  # one query: plain softmax attention beats SDPA's CPU math path
+                att = torch.softmax((q @ keys.transpose(1, 2)) * self.scale, dim=-1) @ values
+            else:
+                att = torch.nn.functional.scaled_dot_product_attention(
+                    q, keys, values, attn_mask=mask)
             x = x + att.transpose(0, 1).reshape(n, h * hd) @ w_o
             y = torch.nn.functional.rms_norm(x, (d,), w_post, self.eps)
             gate, up = (y @ w_gu).split(self.ff, dim=-1)
