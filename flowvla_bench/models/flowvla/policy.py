@@ -25,9 +25,8 @@ import numpy as np
 import torch
 from transformers import DynamicCache, LlamaForCausalLM, LogitsProcessor
 
-from flowvla_bench.harness.agent import checkpoint_hash
 from flowvla_bench.models.flowvla import sequence as S
-from flowvla_bench.models.flowvla.model import CheckpointError, load_checkpoint
+from flowvla_bench.models.flowvla.model import CheckpointError, load_checkpoint, load_tokenizer
 
 logger = logging.getLogger(__name__)
 # transformers 5.x renamed ``past_key_values`` to ``cache``; 4.x knows only the old name.
@@ -139,9 +138,6 @@ class FlowVLAPolicy:
     def __init__(self, checkpoint: Path | None = None, mode: str | None = None,
                  execute: int | None = None, max_action_tokens: int = 64,
                  threads: int | None = 1, decoder: str = "lean"):
-        from flowvla_bench.models.fast import FASTTokenizer
-        from flowvla_bench.models.vq import VQTokenizer
-
         if checkpoint is None:
             raise ValueError("the FlowVLA agent needs a checkpoint: a stage-2 checkpoint "
                              "directory (flowvla-bench train --stage 2 ... writes <out>/last)")
@@ -159,15 +155,8 @@ class FlowVLAPolicy:
         if mode is not None and trained_mode != mode:
             raise CheckpointError(f"{checkpoint}: pre-trained in mode {trained_mode!r}, but "
                                   f"this agent spec expects mode {mode!r}")
-        for name in ("vq", "fast"):
-            path = Path(meta[name])
-            if not path.exists():
-                raise CheckpointError(f"{checkpoint}: its {name.upper()} tokenizer {path} is "
-                                      "missing (the checkpoint references it by path)")
-            if checkpoint_hash(path) != meta[f"{name}_hash"]:
-                raise CheckpointError(f"{checkpoint}: the {name.upper()} tokenizer at {path} "
-                                      "changed since training (hash mismatch)")
-        self.vq, self.fast = VQTokenizer.load(meta["vq"]), FASTTokenizer.load(meta["fast"])
+        self.vq = load_tokenizer(checkpoint, meta, "vq")
+        self.fast = load_tokenizer(checkpoint, meta, "fast")
         if self.vq.codebook_size != self.vocab.codebook_size or \
                 self.fast.vocab_size != self.vocab.fast_vocab_size:
             raise CheckpointError(f"{checkpoint}: tokenizer sizes do not match the vocabulary")
