@@ -35,8 +35,8 @@ def pipeline(tmp_path_factory):
     cli("train-vq", "--data", str(data), "--config", "tiny", "--out", str(root / "vq"),
         "--steps", "20", "--eval-every", "20", "--holdout-every", "3", "--threads", "1",
         cwd=root)
-    cli("fit-fast", "--data", str(data), "--out", str(root / "fast"), "--vocab-size", "320", "--holdout-every", "3",
-        cwd=root)
+    cli("fit-fast", "--data", str(data), "--out", str(root / "fast"), "--vocab-size", "320",
+        "--holdout-every", "3", cwd=root)
     common = ["--suite", SUITE, "--config", "tiny", "--data", str(data), "--vq",
               str(root / "vq"), "--fast", str(root / "fast"), "--threads", "1"]
     cli("train", "--stage", "1", *common, "--steps", "40", "--out", str(root / "s1"), cwd=root)
