@@ -15,12 +15,11 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 
 from flowvla_bench.models.baselines.config import BaselineConfig
 from flowvla_bench.models.baselines.networks import BaselineNet, build_network
-from flowvla_bench.models.flowvla.model import CheckpointError
+from flowvla_bench.models.flowvla.model import CheckpointError, load_weights
 
 WEIGHTS, CONFIG, META = "model.safetensors", "config.json", "meta.json"
 META_KEYS = ("instructions", "action_stats", "proprio_stats")
@@ -67,21 +66,7 @@ def load_checkpoint(path: str | Path) -> tuple[BaselineNet, dict[str, Any], dict
     if len(meta["instructions"]) != data.get("n_instructions"):
         raise CheckpointError(f"{path}: {META} lists {len(meta['instructions'])} instructions, "
                               f"{CONFIG} says {data.get('n_instructions')}")
-    try:
-        state = load_file(str(path / WEIGHTS))
-    except (SafetensorError, OSError) as exc:
-        raise CheckpointError(f"{path / WEIGHTS}: not a readable safetensors file ({exc})"
-                              ) from exc
-    net = build_network(cfg, len(meta["instructions"]))
-    want = {k: tuple(v.shape) for k, v in net.state_dict().items()}
-    have = {k: tuple(v.shape) for k, v in state.items()}
-    if want != have:
-        bad = sorted(k for k in set(want) | set(have) if want.get(k) != have.get(k))[:4]
-        raise CheckpointError(f"{path / WEIGHTS} does not match {CONFIG}: "
-                              + ", ".join(f"{k} {have.get(k)} vs config {want.get(k)}"
-                                          for k in bad))
-    net.load_state_dict(state)
-    net.eval()
+    net = load_weights(build_network(cfg, len(meta["instructions"])), path)
     return net, data, meta
 
 

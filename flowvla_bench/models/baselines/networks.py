@@ -18,6 +18,7 @@ instructions (a frozen buffer of MiniLM embeddings, or a learned ``nn.Parameter`
 
 from __future__ import annotations
 
+import abc
 import math
 
 import torch
@@ -30,7 +31,9 @@ from flowvla_bench.models.baselines.encoders import ObservationEncoder, random_s
 ACTION_DIM = 7
 
 
-class BaselineNet(nn.Module):
+class BaselineNet(nn.Module, abc.ABC):
+    """The shared encoder and language table; ``BCNet`` and ``DiffusionNet`` add a head."""
+
     def __init__(self, cfg: BaselineConfig, n_instructions: int):
         super().__init__()
         self.cfg = cfg
@@ -52,14 +55,15 @@ class BaselineNet(nn.Module):
         lang = batch["lang"] if "lang" in batch else self.instruction_table[batch["instruction"]]
         return self.encoder(images[0], images[1], batch.get("proprio"), lang)
 
+    @abc.abstractmethod
     def forward(self, batch: dict[str, torch.Tensor], generator: torch.Generator | None = None
                 ) -> torch.Tensor:
         """The training loss of the batch (noise and augmentation drawn from ``generator``)."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def predict(self, batch: dict[str, torch.Tensor], generator: torch.Generator | None = None
                 ) -> torch.Tensor:
-        raise NotImplementedError
+        """A chunk (B, chunk, 7) in the normalised action space."""
 
 
 class BCNet(BaselineNet):

@@ -23,7 +23,6 @@ import torch
 from accelerate import Accelerator
 from accelerate.utils import set_seed
 from tqdm import tqdm
-from transformers import get_cosine_with_min_lr_schedule_with_warmup
 
 from flowvla_bench.models.baselines import dataset as D
 from flowvla_bench.models.baselines.checkpoint import (
@@ -39,6 +38,7 @@ from flowvla_bench.models.flowvla.train import (
     _checkpoint,
     _load_optimizer,
     _save_optimizer,
+    optimizer_and_schedule,
     read_log,
 )
 from flowvla_bench.provenance import provenance
@@ -151,13 +151,7 @@ def _train(args: BaselineTrainArgs) -> Path:
             "seed": args.seed, "config_name": args.config, "params": parameter_count(net),
             "args": {k: str(v) for k, v in asdict(args).items()}, **provenance()}
 
-    decay = [p for n, p in net.named_parameters() if p.ndim >= 2 and n != "instruction_table"]
-    no_decay = [p for n, p in net.named_parameters() if p.ndim < 2 or n == "instruction_table"]
-    opt = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay},
-                             {"params": no_decay, "weight_decay": 0.0}],
-                            lr=cfg.lr, betas=cfg.betas)
-    sched = get_cosine_with_min_lr_schedule_with_warmup(
-        opt, cfg.warmup_steps, cfg.steps, min_lr_rate=cfg.min_lr_ratio)
+    opt, sched = optimizer_and_schedule(net, cfg, no_decay=("instruction_table",))
     out, last = Path(args.out), Path(args.out) / "last"
     start = 0
     if (last / TRAINER).is_file():

@@ -110,12 +110,18 @@ def load_checkpoint(path: str | Path, vocab: Vocabulary | None = None,
     if ck_vocab.size != data["vocab_size"]:
         raise CheckpointError(f"{path / CONFIG}: vocab_size {data['vocab_size']} but "
                               f"{VOCAB} has {ck_vocab.size}")
+    model = load_weights(LlamaForCausalLM(llama_config(cfg, ck_vocab.size)), path)
+    return model, cfg, ck_vocab, data
+
+
+def load_weights(model: torch.nn.Module, path: Path) -> torch.nn.Module:
+    """``path/model.safetensors`` into ``model`` (built from ``path/config.json``), in eval
+    mode; a corrupt file or a shape that the config does not give is a ``CheckpointError``."""
     try:
         state = load_file(str(path / WEIGHTS))
     except (SafetensorError, OSError) as exc:
         raise CheckpointError(f"{path / WEIGHTS}: not a readable safetensors file ({exc})"
                               ) from exc
-    model = LlamaForCausalLM(llama_config(cfg, ck_vocab.size))
     want = {k: tuple(v.shape) for k, v in model.state_dict().items()}
     have = {k: tuple(v.shape) for k, v in state.items()}
     if want != have:
@@ -125,7 +131,7 @@ def load_checkpoint(path: str | Path, vocab: Vocabulary | None = None,
                                           for k in bad))
     model.load_state_dict(state)
     model.eval()
-    return model, cfg, ck_vocab, data
+    return model
 
 
 def load_tokenizer(checkpoint: Path, meta: dict[str, Any], name: str):

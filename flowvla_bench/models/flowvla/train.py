@@ -138,6 +138,20 @@ def _checkpoint(dest: Path, write: Callable[[Path], None]) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
+def optimizer_and_schedule(model: torch.nn.Module, cfg, no_decay: tuple[str, ...] = ()):
+    """AdamW (weight decay on matrices only, never on the ``no_decay`` parameters) with
+    linear warm-up and cosine decay to ``lr * min_lr_ratio``; ``cfg`` has those fields."""
+    named = list(model.named_parameters())
+    decay = [p for n, p in named if p.ndim >= 2 and n not in no_decay]
+    rest = [p for n, p in named if p.ndim < 2 or n in no_decay]
+    opt = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay},
+                             {"params": rest, "weight_decay": 0.0}],
+                            lr=cfg.lr, betas=cfg.betas)
+    sched = get_cosine_with_min_lr_schedule_with_warmup(
+        opt, cfg.warmup_steps, cfg.steps, min_lr_rate=cfg.min_lr_ratio)
+    return opt, sched
+
+
 def train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None = None) -> Path:
     """Train one stage; returns the final checkpoint directory (``<out>/last``)."""
     threads = torch.get_num_threads()
@@ -185,13 +199,7 @@ def _train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None) -> Pa
             "proprio_q01": prange[0].tolist(), "proprio_q99": prange[1].tolist(),
             "args": {k: str(v) for k, v in asdict(args).items()}, **provenance(), **init_meta}
 
-    decay = [p for p in model.parameters() if p.ndim >= 2]
-    no_decay = [p for p in model.parameters() if p.ndim < 2]
-    opt = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay},
-                             {"params": no_decay, "weight_decay": 0.0}],
-                            lr=cfg.lr, betas=cfg.betas)
-    sched = get_cosine_with_min_lr_schedule_with_warmup(
-        opt, cfg.warmup_steps, cfg.steps, min_lr_rate=cfg.min_lr_ratio)
+    opt, sched = optimizer_and_schedule(model, cfg)
     out, last = Path(args.out), Path(args.out) / "last"
     start = 0
     if (last / TRAINER).is_file():
