@@ -200,26 +200,22 @@ class FlowVLAPolicy:
     def generate(self, context: list[int]) -> list[int]:
         """Greedy action tokens after ``prefix + context`` (which ends with ``<boa>``)."""
         if self.lean is not None:
-            return self._generate_lean(context)
-        extra = self.cache.get_seq_length() - len(self.prefix)
-        if extra:  # negative: "remove this many" in both transformers 4.x and 5.x
-            self.cache.crop(-extra)
-        logits = self.model(input_ids=torch.tensor([context]), **{CACHE_KW: self.cache},
-                            use_cache=True).logits[:, -1]
-        out: list[int] = []
-        for i in range(self.max_action_tokens):
-            token = int((self.processor if i else self.first)(None, logits).argmax(-1))
-            if token == self.vocab.eoa:
-                break
-            out.append(token)
-            logits = self.model(input_ids=torch.tensor([[token]]), **{CACHE_KW: self.cache},
-                                use_cache=True).logits[:, -1]
-        return out
+            pos = len(self.prefix)
 
-    def _generate_lean(self, context: list[int]) -> list[int]:
-        pos = len(self.prefix)
-        logits = self.lean.forward(context, pos)
-        pos += len(context)
+            def step(ids: list[int]) -> torch.Tensor:
+                nonlocal pos
+                logits = self.lean.forward(ids, pos)
+                pos += len(ids)
+                return logits
+        else:
+            extra = self.cache.get_seq_length() - len(self.prefix)
+            if extra:  # negative: "remove this many" in both transformers 4.x and 5.x
+                self.cache.crop(-extra)
+
+            def step(ids: list[int]) -> torch.Tensor:
+                return self.model(input_ids=torch.tensor([ids]), **{CACHE_KW: self.cache},
+                                  use_cache=True).logits[:, -1]
+        logits = step(context)
         out: list[int] = []
         for i in range(self.max_action_tokens):
             token = int((self.processor if i else self.first)(None, logits).argmax(-1))
@@ -227,8 +223,7 @@ class FlowVLAPolicy:
                 break
             out.append(token)
             if i + 1 < self.max_action_tokens:  # the last token's logits are never read
-                logits = self.lean.forward([token], pos)
-                pos += 1
+                logits = step([token])
         return out
 
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
