@@ -22,7 +22,8 @@ import numpy as np
 
 from flowvla_bench.sim.gl_backend import GL_PACKAGES
 
-ROBOT_PREFIXES = ("robot0_", "gripper0_", "mount0_")
+# robosuite names the Panda's pedestal "fixed_mount0_": its visual mesh alone has 33k triangles
+ROBOT_PREFIXES = ("robot0_", "gripper0_", "mount0_", "fixed_mount0_")
 VISUAL_GROUP, COLLISION_GROUP, HIDDEN_GROUP = 1, 0, 5
 ROBOT_MESHES = ("lowpoly", "full")
 
@@ -38,24 +39,29 @@ def make_fast(model: mujoco.MjModel, shadows: bool = False, msaa: bool = False) 
 def use_lowpoly_robot(model: mujoco.MjModel) -> None:
     """Draw robot bodies with their collision meshes, recoloured like their visual meshes.
 
-    Only ``geom_group`` and ``geom_rgba`` change, which physics never reads.
+    A body with no visual geom of its own (the pedestal's feet and controller box) takes the
+    colour of its part (robot, gripper, mount). Only ``geom_group`` and ``geom_rgba`` change,
+    which physics never reads.
     """
-    robot_bodies = {
-        b for b in range(model.nbody)
-        if (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) or "").startswith(ROBOT_PREFIXES)
-    }
-    colour: dict[int, np.ndarray] = {}
+    part = {}
+    for b in range(model.nbody):
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) or ""
+        prefix = next((p for p in ROBOT_PREFIXES if name.startswith(p)), None)
+        if prefix is not None:
+            part[b] = prefix
+    colour: dict[int | str, np.ndarray] = {}
     for g in range(model.ngeom):
         body = int(model.geom_bodyid[g])
-        if body in robot_bodies and model.geom_group[g] == VISUAL_GROUP:
+        if body in part and model.geom_group[g] == VISUAL_GROUP:
             mat = model.geom_matid[g]
-            rgba = model.mat_rgba[mat] if mat >= 0 else model.geom_rgba[g]
-            colour.setdefault(body, np.array(rgba))
+            rgba = np.array(model.mat_rgba[mat] if mat >= 0 else model.geom_rgba[g])
+            colour.setdefault(body, rgba)
+            colour.setdefault(part[body], rgba)
             model.geom_group[g] = HIDDEN_GROUP
     for g in range(model.ngeom):
         body = int(model.geom_bodyid[g])
-        if body in robot_bodies and model.geom_group[g] == COLLISION_GROUP:
-            model.geom_rgba[g] = colour.get(body, (0.85, 0.85, 0.87, 1.0))
+        if body in part and model.geom_group[g] == COLLISION_GROUP:
+            model.geom_rgba[g] = colour.get(body, colour.get(part[body], (0.85, 0.85, 0.87, 1.0)))
             model.geom_group[g] = VISUAL_GROUP
 
 
