@@ -34,6 +34,7 @@ OSC_ROT_MAX = 0.5  # rad per unit action (robosuite's OSC_POSE default)
 # A phase whose error has not shrunk by STALL_PROGRESS in STALL_STEPS steps is blocked
 # (e.g. the held object already rests on its support): move on.
 STALL_PROGRESS, STALL_STEPS = 0.001, 10
+Q7_LIMIT = 2.8973  # rad, the Panda's wrist joint range is +-Q7_LIMIT
 KNOB_ON, KNOB_OFF = 0.9, 0.0  # rad the knob is turned to (TurnOn reads above 0.5)
 # Skills run in this order, whatever the order of the goal facts: open and switch first,
 # then place, then close (a drawer closes over what was put inside it).
@@ -86,6 +87,7 @@ class ScriptedExpert:
                 return np.array([0, 0, 0, 0, 0, 0, OPEN])
             self._skill = self._skill_for(self._facts.pop(0))
             self._phase, self._steps, self._best, self._best_step = 0, 0, np.inf, 0
+            self._flipped = False
         skill = self._skill
         phase = skill.phases[self._phase]
         eef = skill.eef()
@@ -97,6 +99,11 @@ class ScriptedExpert:
             speed = min(speed, CONTACT_SPEED)
         action[:3] = move * min(1.0, speed / max(np.linalg.norm(move), 1e-9))
         rot_error = self._rot_error(phase.rot() if phase.rot else skill.down(skill.yaw))
+        if phase.rot is None and self._wrist_blocked(rot_error) and not self._flipped:
+            # the gripper is symmetric: the same grasp half a turn round frees the wrist
+            skill.yaw += np.pi * np.sign(self._q7())
+            self._flipped = True
+            rot_error = self._rot_error(skill.down(skill.yaw))
         turn = np.clip(KP_ROT * rot_error / OSC_ROT_MAX, -1, 1)
         action[3:6] = turn * min(1.0, phase.rot_speed / max(np.linalg.norm(turn), 1e-9))
         action[6] = phase.gripper
@@ -107,7 +114,7 @@ class ScriptedExpert:
         stalled = phase.ends_on_stall and self._steps - self._best_step >= STALL_STEPS
         aligned = not phase.align or np.linalg.norm(rot_error) < ROT_TOL
         reached = error < phase.tol and aligned and self._steps >= phase.min_steps
-        dropped = phase.holding and not self.scene.is_grasped(skill.obj)
+        dropped = phase.holding and skill.dropped()
         finished = phase.done is not None and phase.done()
         if reached or stalled or dropped or finished or self._steps >= phase.max_steps:
             logger.debug("%s: %s ended after %d steps (error %.4f, stalled %s)",
@@ -119,6 +126,17 @@ class ScriptedExpert:
             if self._phase == len(skill.phases):
                 self._skill = None
         return action
+
+    def _q7(self) -> float:
+        robot = self.scene.robots[0]
+        return float(self.scene.mj_data.qpos[robot._ref_joint_pos_indexes[6]])
+
+    def _wrist_blocked(self, rot_error: np.ndarray) -> bool:
+        """The wrist joint (q7) is at its limit and the yaw still to go drives it further
+        (pointing down, a positive world yaw moves q7 negative)."""
+        q7 = self._q7()
+        return (abs(q7) > Q7_LIMIT - 0.1 and q7 * rot_error[2] < 0
+                and np.linalg.norm(rot_error) > ROT_TOL)
 
     def _rot_error(self, desired: np.ndarray) -> np.ndarray:
         robot = self.scene.robots[0]

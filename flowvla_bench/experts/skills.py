@@ -32,8 +32,10 @@ RAY_TOP = 2.0  # m, rays for obstacle heights start here
 PLACE_CLEARANCE = 0.004  # m between the held object's bottom and its support at release
 INSERT_CLEARANCE = 0.015  # m above the support while carrying into an enclosure
 FREE_SPOT_HEADROOM = 0.15  # m above a region within which an item blocks a spot
+FOOTPRINT_MARGIN = 0.005  # m kept clear round a placed object's footprint
 ENTRY_MARGIN = 0.12  # m in front of an enclosure's opening where the level carry starts
 MAX_GRASPS = 4  # grasp attempts per object
+SLIP_TOL = 0.015  # m the held object may move in the hand before it counts as dropped
 Q7_SAFE = 2.3  # rad; the Panda's wrist joint limit is 2.9
 COMFORT_REACH = 0.55  # m from the robot base, in the horizontal plane
 KNOB_GRIP_ABOVE = 0.025  # m, grip site above a knob's origin: fingertips just clear its base
@@ -131,14 +133,18 @@ class Skill:
     def _free_above(self, xy: np.ndarray, z: float) -> bool:
         return self._surface_z(xy) < z
 
-    def _path_height(self, a: np.ndarray, b: np.ndarray, half_width: float = 0.05) -> float:
+    def _path_height(self, a: np.ndarray, b: np.ndarray, half_width: float = 0.05,
+                     past_start: float = 0.0) -> float:
         """Highest obstacle under a corridor (10 cm wide by default) from ``a`` to ``b``,
-        sampled finely enough to catch a drawer's 6 mm wall."""
+        sampled finely enough along it to catch a drawer's 6 mm wall, and across it at most
+        2.5 cm apart (a moka pot is 6 cm across). ``past_start`` extends it behind ``a``."""
         u = (b - a) / max(np.linalg.norm(b - a), 1e-9)
+        a = a - past_start * u
         side = np.array([-u[1], u[0]]) * half_width
         n = max(2, int(np.linalg.norm(b - a) / 0.005))
+        across = np.linspace(-1, 1, max(3, int(np.ceil(2 * half_width / 0.025)) + 1))
         return max(self._surface_z(a + (b - a) * k / n + w * side)
-                   for k in range(n + 1) for w in (-1, 0, 1))
+                   for k in range(n + 1) for w in across)
 
     def down(self, yaw: float) -> np.ndarray:
         return Rotation.from_euler("z", yaw).as_matrix() @ R_DOWN
@@ -154,6 +160,7 @@ class PickPlace(Skill):
         self.info, self.half_h = ent.info, -float(ent.model.bottom_offset[2])
         self.tried: list[float] = []  # grasp directions already tried
         self.spot: np.ndarray | None = None  # where in a target region, chosen once
+        self.held_offset = np.zeros(3)  # object minus eef position once lifted
         self._plan()
         self.phases = [
             Phase("rise", lambda: np.array([*self.rise_xy, self.approach_z]), OPEN, tol=0.02,
@@ -225,12 +232,23 @@ class PickPlace(Skill):
         held = self.scene.is_grasped(self.obj)
         lifted = self.scene.body_pos(self.obj)[2] - self.start_z > 0.02
         missed = phase == "lift" and not (held and lifted)
-        dropped = phase in ("carry", "down", "insert", "lower") and not held
+        if phase == "lift" and not missed:
+            self.held_offset = self.scene.body_pos(self.obj) - self.eef()
+        dropped = phase in ("carry", "down", "insert", "lower") and self.dropped()
         if (missed or dropped) and len(self.tried) < MAX_GRASPS:
             logger.debug("%s: grasp lost after %s; retrying from another side", self.obj, phase)
             self._plan()
             return "rise"
         return None
+
+    def dropped(self) -> bool:
+        """The held object has left the hand: not between both fingers and no longer where
+        it was held. A finger losing contact for a moment while the object still rides in
+        the hand (a moka pot leaning on the palm) is not a drop."""
+        if self.scene.is_grasped(self.obj):
+            return False
+        offset = self.scene.body_pos(self.obj) - self.eef()
+        return float(np.linalg.norm(offset - self.held_offset)) > SLIP_TOL
 
     def _plan_grasp(self, centre: np.ndarray) -> tuple[float, np.ndarray]:
         """Pick a grasp direction whose finger footprints are free, preferring grip points at
@@ -295,35 +313,87 @@ class PickPlace(Skill):
         return (frame.pos + frame.rot @ np.array([*self.spot, 0.0]))[:2]
 
     def _free_spot(self, frame) -> np.ndarray:
-        """Where in the region (its local xy) the held object's body is clear, nearest where
-        it is picked from: a second item goes beside the first, not on it."""
+        """Where in the region (its local xy) the held object is clear, nearest where it is
+        picked from: a second item goes beside the first, not on it. Clear means nothing
+        stands above the region's floor under the object's footprint as it is turned now (a
+        moka pot's handle included), nor above the fingertips where the open fingers of a
+        body grasp reach at release (a basket's wall)."""
+        fingers, tip_z = self._open_fingers()
+        # tiers, strictest first: the footprint and the open fingers, the footprint alone,
+        # then a disc as wide as the object's narrow side (a long box may fit only across)
         model = self.scene.entity(self.obj).model
         radius = float(min(model.total_size[:2]) if hasattr(model, "total_size")
-                       else model.horizontal_radius) + 0.008
+                       else model.horizontal_radius) + FOOTPRINT_MARGIN
+        steps = np.linspace(0.0, radius, max(2, int(np.ceil(radius / 0.004)) + 1))
+        disc = np.array([d * np.array([np.cos(a), np.sin(a)]) for d in steps
+                         for a in np.linspace(0, 2 * np.pi, 8, endpoint=False)])
+        footprint = self._footprint(FOOTPRINT_MARGIN)
+        tiers = [(footprint, fingers), (footprint, fingers[:0]), (disc, fingers[:0])]
         # a margin for placement error: 1 cm, or a quarter of a small region
         inner = np.maximum(frame.half - 0.01, 0.75 * frame.half)
-        grid = [np.array([x, y]) for x in np.linspace(-inner[0], inner[0], 5)
-                for y in np.linspace(-inner[1], inner[1], 5)]
-        # the whole disc, in 4 mm steps along 8 spokes: a drawer's 6 mm wall must not slip
-        # between samples
-        steps = np.linspace(0.0, radius, max(2, int(np.ceil(radius / 0.004)) + 1))
-        disc = [d * np.array([np.cos(a), np.sin(a)]) for a in np.linspace(0, 2 * np.pi, 8,
-                                                                          endpoint=False)
-                for d in steps]
+        grid = [np.array([x, y]) for x in np.linspace(-inner[0], inner[0], 7)
+                for y in np.linspace(-inner[1], inner[1], 7)]
         floor = frame.pos[2] + 0.01
+        top = frame.pos[2] + FREE_SPOT_HEADROOM  # rays start below a roof over the region
 
-        def clear(p: np.ndarray) -> bool:  # rays start below a roof over the region
-            return all(self._surface_z((frame.pos + frame.rot @ np.array([*(p + q), 0.0]))[:2],
-                                       top=frame.pos[2] + FREE_SPOT_HEADROOM) < floor
-                       for q in disc)
+        def clear(p: np.ndarray, body: np.ndarray, tips: np.ndarray) -> bool:
+            at = (frame.pos + frame.rot @ np.array([*p, 0.0]))[:2]
+            return all(self._surface_z(at + q, top=top) < floor for q in body) and all(
+                self._surface_z(at + q, top=top) < tip_z for q in tips)
 
-        # under a roof the hand needs the middle of the enclosure; in the open, the spot
-        # nearest where the object comes from
+        # under a roof the hand needs the middle of the enclosure; in the open, items pack
+        # against the region's edge (room is left for a second one), nearest where the
+        # object comes from among spots as far out
         covered = self._surface_z(frame.pos[:2]) > frame.pos[2] + FREE_SPOT_HEADROOM
         start = np.zeros(2) if covered else (
             frame.rot.T @ (self.scene.body_pos(self.obj) - frame.pos))[:2]
-        free = [p for p in grid if clear(p)]
-        return min(free, key=lambda p: np.linalg.norm(p - start)) if free else np.zeros(2)
+        for body, tips in tiers:
+            free = [p for p in grid if clear(p, body, tips)]
+            if free and covered:
+                return min(free, key=lambda p: np.linalg.norm(p))
+            if free:
+                return min(free, key=lambda p: (-round(float(np.linalg.norm(p)) / 0.01),
+                                                np.linalg.norm(p - start)))
+        return np.zeros(2)
+
+    def _footprint(self, margin: float) -> np.ndarray:
+        """Points (xy offsets from the object's body) covering its collision geoms seen from
+        above, grown by ``margin``, on a 4 mm lattice: a drawer's 6 mm wall cannot slip
+        between them."""
+        m, d = self.scene.mj_model, self.scene.mj_data
+        centre = self.scene.body_pos(self.obj)[:2]
+        owner = self.scene.owner_index(self.obj)
+        points = []
+        for g in np.flatnonzero((self.scene.geom_owner == owner) & (m.geom_group == 0)):
+            offset, rot = d.geom_xpos[g][:2] - centre, d.geom_xmat[g].reshape(3, 3)[:2, :2]
+            if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+                hx, hy = m.geom_size[g][:2] + margin
+                local = np.stack(np.meshgrid(np.linspace(-hx, hx, int(hx / 0.002) + 2),
+                                             np.linspace(-hy, hy, int(hy / 0.002) + 2)), -1)
+                local = local.reshape(-1, 2)
+            else:  # spheres, cylinders, capsules: their radius; anything else its bound
+                r = (m.geom_size[g][0] if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH
+                     else m.geom_rbound[g]) + margin
+                axis = np.linspace(-r, r, int(r / 0.002) + 2)
+                local = np.stack(np.meshgrid(axis, axis), -1).reshape(-1, 2)
+                local = local[np.linalg.norm(local, axis=1) <= r + 1e-9]
+            points.append(offset + local @ rot.T)
+        return np.unique(np.round(np.concatenate(points) / 0.004) * 0.004, axis=0)
+
+    def _open_fingers(self) -> tuple[np.ndarray, float]:
+        """Where a body grasp's fingers reach once opened at release (offsets from the
+        object's body, along the axis they close on) and their tips' height there; none for
+        rim grasps, whose hand ``_plan_grasp`` checks."""
+        if self.info.grasp != "body":
+            return np.zeros((0, 2)), np.inf
+        x_axis = self.scene.body_mat(self.obj)[:2, 0]
+        u = x_axis / np.linalg.norm(x_axis)
+        t = np.array([-u[1], u[0]])
+        points = np.array([s * (FINGER_HALF_OPEN + d) * u + w * FINGER_HALF_WIDTH * t
+                           for s in (-1, 1) for d in (-0.006, 0.0, 0.006) for w in (-1, 0, 1)])
+        tip_z = (self._support_top() + PLACE_CLEARANCE + self.info.grasp_height
+                 - FINGERTIP_BELOW_SITE)
+        return points, tip_z
 
     def _place_target(self, stage: str) -> np.ndarray:
         """Where the eef must be for the held object to be at ``stage``: ``above`` the target
@@ -357,8 +427,11 @@ class TurnKnob(Skill):
         self.yaw = self._gripper_yaw(float(np.arctan2(fin_across[1], fin_across[0])), centre,
                                      turn=self.turn)
         self.grip = centre + [0, 0, KNOB_GRIP_ABOVE]
-        self.approach_z = max(self.grip[2] + 0.05, self._path_height(self.eef()[:2],
-                              self.grip[:2]) + FINGERTIP_BELOW_SITE + 0.03)
+        # the corridor is the hand's length wide and starts behind the eef: the wrist turns
+        # to the knob's yaw on the way, sweeping the hand over what stands near (a moka pot)
+        self.approach_z = max(self.grip[2] + 0.05, self._path_height(
+            self.eef()[:2], self.grip[:2], HAND_HALF_LENGTH, HAND_HALF_LENGTH)
+            + FINGERTIP_BELOW_SITE + 0.03)
         rise_xy = self.eef()[:2]
         reached = (lambda: self.angle() >= goal - 0.05) if goal > self.angle() else (
             lambda: self.angle() <= goal + 0.05)

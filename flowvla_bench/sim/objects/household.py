@@ -103,16 +103,17 @@ def chefmate_8_frypan(name: str) -> MujocoObject:
     ], density=700, round_=False)
 
 
-# Body grasps close PALM_CLEARANCE below an item's top: the palm is 3 cm above the grip.
-PALM_CLEARANCE = 0.035
 MUG_GRASP_HEIGHT = 0.062  # the palm (2.8 cm above the grip) clears the 8.6 cm rim
+# the fingers on the jug's top half, the palm just over the lid's knob (13 cm): lower, the
+# palm presses the knob and the pot tips in the hand
+MOKA_GRASP_HEIGHT = 0.104
 
 CATEGORIES = {
     "porcelain_mug": ObjectInfo(porcelain_mug, grasp="body", grasp_height=MUG_GRASP_HEIGHT),
     "white_yellow_mug": ObjectInfo(white_yellow_mug, grasp="body",
                                    grasp_height=MUG_GRASP_HEIGHT),
     "red_coffee_mug": ObjectInfo(red_coffee_mug, grasp="body", grasp_height=MUG_GRASP_HEIGHT),
-    "moka_pot": ObjectInfo(moka_pot, grasp="body", grasp_height=0.13 - PALM_CLEARANCE),
+    "moka_pot": ObjectInfo(moka_pot, grasp="body", grasp_height=MOKA_GRASP_HEIGHT),
     "black_book": ObjectInfo(black_book, grasp="body", grasp_height=0.016),
     "desk_caddy": ObjectInfo(desk_caddy, regions=("back_contain_region", "front_contain_region")),
     "chefmate_8_frypan": ObjectInfo(chefmate_8_frypan, grasp="rim", grasp_offset=0.087,
