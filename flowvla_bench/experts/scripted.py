@@ -19,6 +19,7 @@ from flowvla_bench.experts.skills import (
     CONTACT_SPEED,
     CONTACT_ZONE,
     OPEN,
+    Q7_LIMIT,
     ROT_TOL,
     Door,
     Drawer,
@@ -34,7 +35,6 @@ OSC_ROT_MAX = 0.5  # rad per unit action (robosuite's OSC_POSE default)
 # A phase whose error has not shrunk by STALL_PROGRESS in STALL_STEPS steps is blocked
 # (e.g. the held object already rests on its support): move on.
 STALL_PROGRESS, STALL_STEPS = 0.001, 10
-Q7_LIMIT = 2.8973  # rad, the Panda's wrist joint range is +-Q7_LIMIT
 KNOB_ON, KNOB_OFF = 0.9, 0.0  # rad the knob is turned to (TurnOn reads above 0.5)
 # Skills run in this order, whatever the order of the goal facts: open and switch first,
 # then place, then close (a drawer closes over what was put inside it).
@@ -59,7 +59,7 @@ class ScriptedExpert:
                     f"supported goal predicates: {', '.join(SKILL_ORDER)}")
         self._facts = sorted(self.goal, key=lambda f: SKILL_ORDER[f.predicate])
         self._skill: Skill | None = None
-        self._phase, self._steps = 0, 0
+        self._phase, self._steps, self._flipped = 0, 0, False
 
     def _skill_for(self, fact: Fact) -> Skill | None:
         """The skill that makes ``fact`` hold, or None when it already holds."""
