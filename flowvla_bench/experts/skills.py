@@ -314,11 +314,11 @@ class PickPlace(Skill):
         return (frame.pos + frame.rot @ np.array([*self.spot, 0.0]))[:2]
 
     def _free_spot(self, frame) -> np.ndarray:
-        """Where in the region (its local xy) the held object is clear, nearest where it is
-        picked from: a second item goes beside the first, not on it. Clear means nothing
-        stands above the region's floor under the object's footprint as it is turned now (a
-        moka pot's handle included), nor above the fingertips where the open fingers of a
-        body grasp reach at release (a basket's wall)."""
+        """Where in the region (its local xy) the held object is clear: a second item goes
+        beside the first, not on it. Clear means nothing stands above the region's floor
+        under the object's footprint as it is turned now (a moka pot's handle included), nor
+        above the fingertips where the open fingers of a body grasp reach at release (a
+        basket's wall)."""
         fingers, tip_z = self._open_fingers()
         # tiers, strictest first: the footprint and the open fingers, the footprint alone,
         # then a disc as wide as the object's narrow side (a long box may fit only across)
