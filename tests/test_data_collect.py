@@ -117,3 +117,28 @@ def test_rerun_with_other_settings_is_refused(killed_and_resumed):
     cmd = _collect_cmd(Path(config.out), 3) + ["--keyframe-every", "5"]
     run = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert run.returncode != 0 and "keyframe_every" in run.stderr and "--out" in run.stderr
+
+
+def test_noise_injected_demo_records_the_expert_action_and_what_ran(tmp_path):
+    """DART: the arm runs expert + noise on dx, dy, dz; the demo keeps the expert's action,
+    the perturbed trajectory's states, and the executed actions; the noise is seeded."""
+    config = CollectConfig(suite=SUITE, out=str(tmp_path), tasks=(0,), camera_size=64,
+                           action_noise=0.1)
+    try:
+        first = record_episode(config, task=0, index=50)
+        again = record_episode(config, task=0, index=50)
+        clean = record_episode(CollectConfig(suite=SUITE, out=str(tmp_path), tasks=(0,),
+                                             camera_size=64), task=0, index=50)
+    finally:
+        _close_worker()
+    assert first["kept"] and clean["kept"], (first.get("reason"), clean.get("reason"))
+    demo = first["demo"]
+    executed, labels = demo["executed_actions"], demo["actions"]
+    assert executed.shape == labels.shape
+    assert np.abs(executed[:, :3] - labels[:, :3]).mean() > 0.02, "translation is perturbed"
+    assert np.array_equal(executed[:, 3:], labels[:, 3:]), "rotation and gripper are not"
+    assert demo["attrs"]["action_noise"] == 0.1
+    assert np.array_equal(again["demo"]["states"], demo["states"]), "the noise is seeded"
+    assert "executed_actions" not in clean["demo"]
+    n = min(len(demo["states"]), len(clean["demo"]["states"]))
+    assert not np.array_equal(demo["states"][:n], clean["demo"]["states"][:n])

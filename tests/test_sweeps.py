@@ -81,6 +81,24 @@ def test_a_finished_stage_is_not_trained_again_and_other_settings_are_refused(
         train_stage(b, Cell("no_cot", 1), 1, out)
 
 
+def test_proprio_cells_share_stage_1_and_train_a_stage_2_of_their_own(synthetic, tmp_path):  # noqa: F811
+    from flowvla_bench.harness.sweeps import train_cell
+    from flowvla_bench.models.flowvla.model import load_checkpoint
+
+    plain, proprio = budget(synthetic), budget(synthetic, proprio=True)
+    cell = Cell("full", 0)
+    stage2 = train_cell(plain, cell, tmp_path)
+    stage2_proprio = train_cell(proprio, cell, tmp_path)
+    assert stage2_proprio.name == stage2.name + "-proprio"
+    base = cell.folder(tmp_path, plain)
+    assert [p.name for p in sorted(base.glob("stage1-*"))] == ["stage1-2"], "one stage 1"
+    assert json.loads((stage2_proprio / "spec.json").read_text())["proprio"] is True
+    assert "proprio" not in json.loads((stage2 / "spec.json").read_text())
+    assert load_checkpoint(stage2_proprio / "last")[1].proprio
+    assert not load_checkpoint(stage2 / "last")[1].proprio
+    assert "proprio" in proprio.statement() and "proprio" not in plain.statement()
+
+
 def test_publishing_twice_copies_whole_files_and_builds_the_same_leaderboard(tmp_path):
     rec = {"agent": "flowvla", "suite": SUITE, "task_index": 0, "task": "t", "trial": 0,
            "success": True, "steps": 5, "max_steps": 10, "train_seed": 0, "variant": None,

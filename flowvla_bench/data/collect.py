@@ -46,6 +46,8 @@ from flowvla_bench.envs.suites import INIT_STATES_PER_TASK, get_suite
 
 logger = logging.getLogger(__name__)
 EXTRA_STATES_SEED = 1_000_000
+NOISE_SEED = 2_000_000
+NOISE_CORRELATION = 0.9  # AR(1) coefficient per step: the noise drifts over ~10 steps
 PARTS = ".parts"
 
 
@@ -64,6 +66,10 @@ class CollectConfig:
     # Render both cameras at every step while stepping, instead of re-rendering from states
     # (the slow baseline of benchmarks/collect_throughput.py; implies all frames).
     live_render: bool = False
+    # DART-style noise injection (Laskey et al. 2017): the arm executes the expert's action
+    # plus temporally correlated Gaussian noise of this std on dx, dy, dz, while the
+    # demo records the expert's own action, so the data shows how to recover from drift.
+    action_noise: float = 0.0
 
     def __post_init__(self):
         if self.demos_per_task < 1:
@@ -74,12 +80,16 @@ class CollectConfig:
             raise ValueError(f"--keyframe-every must be >= 1, got {self.keyframe_every}")
         if self.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {self.workers}")
+        if not 0.0 <= self.action_noise <= 1.0:
+            raise ValueError(f"--action-noise must be in [0, 1] (a std in action units), got "
+                             f"{self.action_noise}")
 
     def recording(self) -> dict[str, Any]:
         """What a demo's content depends on: a resumed run must use the same values."""
         return {"keyframe_every": self.keyframe_every,
                 "all_frames": bool(self.all_frames or self.live_render),
-                "camera_size": self.camera_size, "robot_mesh": self.robot_mesh}
+                "camera_size": self.camera_size, "robot_mesh": self.robot_mesh,
+                "action_noise": self.action_noise}
 
     def indices(self) -> range:
         """The init-state indices this collection covers."""
@@ -167,6 +177,27 @@ def init_state(env, task: int, index: int) -> tuple[np.ndarray, str, int | None]
     return states[0], "generated", seed
 
 
+class ActionNoise:
+    """AR(1) Gaussian noise with stationary std ``std`` on the translation dims; rotation and
+    gripper are left alone (rotation noise breaks the experts' grasps: at std 0.2 on all six
+    dims half the episodes fail). ``std = 0`` returns the action unchanged."""
+
+    def __init__(self, std: float, seed: int):
+        self.std, self.seed = std, seed
+        self.rng = np.random.default_rng(seed)
+        self.state = np.zeros(3)
+
+    def perturb(self, action: np.ndarray) -> np.ndarray:
+        if not self.std:
+            return action
+        rho = NOISE_CORRELATION
+        self.state = rho * self.state + np.sqrt(1 - rho ** 2) * self.std * \
+            self.rng.standard_normal(3)
+        out = action.copy()
+        out[:3] += self.state
+        return np.clip(out, -1.0, 1.0)
+
+
 def record_episode(config: CollectConfig, task: int, index: int) -> dict[str, Any]:
     """Run the expert from one init state; the demo dict, or a rejection reason."""
     from flowvla_bench.experts.scripted import ScriptedExpert
@@ -179,7 +210,8 @@ def record_episode(config: CollectConfig, task: int, index: int) -> dict[str, An
     scene.sim.set_state_from_flattened(start)
     scene.sim.forward()
     expert = ScriptedExpert(scene)
-    states, low, actions, rewards, live = [], [], [], [], []
+    states, low, actions, executed, rewards, live = [], [], [], [], [], []
+    noise = ActionNoise(config.action_noise, NOISE_SEED + 1000 * task + index)
     info: dict[str, Any] = {}
     for _ in range(env.suite.max_episode_steps):
         states.append(scene.sim.get_state().flatten())
@@ -187,7 +219,8 @@ def record_episode(config: CollectConfig, task: int, index: int) -> dict[str, An
         if config.live_render:
             live.append(render_cameras(renderer))
         action = np.clip(np.asarray(expert.act(), dtype=np.float64), -1.0, 1.0)
-        _, reward, terminated, _, info = env.step(action)
+        executed.append(noise.perturb(action))
+        _, reward, terminated, _, info = env.step(executed[-1])
         # robosuite leaves the kinematics one substep behind qpos after a step; bring them
         # up to date so every recorded quantity (state, proprio, image) is the same instant.
         mujoco.mj_forward(scene.mj_model, scene.mj_data)
@@ -220,6 +253,9 @@ def record_episode(config: CollectConfig, task: int, index: int) -> dict[str, An
     demo = {"actions": np.stack(actions), "states": states_arr,
             "rewards": np.asarray(rewards, dtype=np.uint8), "dones": dones, "obs": obs,
             "attrs": attrs}
+    if config.action_noise:  # what the arm ran (replaying "actions" would not reproduce it)
+        demo["executed_actions"] = np.stack(executed)
+        attrs.update(action_noise=config.action_noise, noise_seed=noise.seed)
     return {"task": task, "index": index, "kept": True, "steps": steps, "demo": demo}
 
 
@@ -270,7 +306,10 @@ def _merged_entries(path: Path) -> tuple[dict[int, str], dict[int, str], dict[st
 
 def _check_recording(config: CollectConfig, where: Path, recorded: dict[str, Any]) -> None:
     want = config.recording()
-    diff = {k: (recorded.get(k), v) for k, v in want.items() if recorded.get(k) != v}
+    # a key older collections did not record had its default value then
+    defaults = {"action_noise": 0.0}
+    diff = {k: (recorded.get(k, defaults.get(k)), v) for k, v in want.items()
+            if recorded.get(k, defaults.get(k)) != v}
     if diff:
         raise ValueError(f"{where} was collected with different settings "
                          f"({', '.join(f'{k}={a!r}, asked {b!r}' for k, (a, b) in diff.items())}); "

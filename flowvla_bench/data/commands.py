@@ -20,7 +20,7 @@ def cmd_collect(args) -> None:
                            first_state=args.first_state, out=args.out,
                            workers=args.workers, keyframe_every=args.keyframe_every,
                            all_frames=args.all_frames, camera_size=args.camera_size,
-                           tasks=_task_list(args.tasks))
+                           tasks=_task_list(args.tasks), action_noise=args.action_noise)
     summaries = collect(config)
     prov = provenance()
     print(f"\n{config.suite}: demos in {Path(args.out) / config.suite} "
@@ -100,6 +100,9 @@ def add_commands(sub) -> None:
     p.add_argument("--all-frames", action="store_true", help="store images at every step")
     p.add_argument("--camera-size", type=int, default=128)
     p.add_argument("--tasks", help="comma-separated task indices (default: all)")
+    p.add_argument("--action-noise", type=float, default=0.0,
+                   help="DART: std of correlated noise added to the executed motion (the "
+                        "demo keeps the expert's action); 0 = clean demos")
     p.set_defaults(func=cmd_collect)
 
     p = sub.add_parser("flow", help="add optical flow and flow maps to datasets, or compare")

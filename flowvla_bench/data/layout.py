@@ -32,6 +32,7 @@ import h5py
 import numpy as np
 
 DEMO_KEYS = ("actions", "states", "rewards", "dones")
+OPTIONAL_DEMO_KEYS = ("executed_actions",)  # only in noise-injected (DART) demos
 LOW_DIM_OBS = ("ee_pos", "ee_ori", "gripper_states", "joint_states")
 IMAGE_OBS = {"agentview_rgb": "agentview", "eye_in_hand_rgb": "eye_in_hand"}  # key -> camera
 KEYFRAME_INDEX = "keyframe_index"
@@ -56,7 +57,7 @@ def write_array(group: h5py.Group, key: str, array: np.ndarray) -> None:
 
 def write_demo(group: h5py.Group, demo: dict[str, Any]) -> None:
     """Write one demo (``demo["obs"]`` a dict, ``demo["attrs"]`` a dict) into ``group``."""
-    for key in DEMO_KEYS:
+    for key in DEMO_KEYS + tuple(k for k in OPTIONAL_DEMO_KEYS if k in demo):
         write_array(group, key, np.asarray(demo[key]))
     obs = group.require_group("obs")
     for key, array in demo["obs"].items():

@@ -205,9 +205,15 @@ def ablations_md(df: pd.DataFrame, records: list[dict]) -> str:
     df = df[df["agent"].isin(list(ABLATIONS))] if len(df) else df
     suites = sorted(df["suite"].unique()) if len(df) else list(LIBERO_SUITES)
     cells = _cells(df, ["agent", "suite"])
-    rows = [[f"{label} (`{a}`)", *[format_cell(cells[(a, s)]) if (a, s) in cells else NOT_RUN
-                                   for s in suites]] for a, label in ABLATIONS.items()]
-    body = markdown_table(["variant", *suites], rows) + _few_note(cells)
+
+    def rows(fmt: Callable[[pd.Series], str]) -> list[list[str]]:
+        return [[f"{label} (`{a}`)", *[fmt(cells[(a, s)]) if (a, s) in cells else NOT_RUN
+                                       for s in suites]] for a, label in ABLATIONS.items()]
+
+    body = (markdown_table(["variant", *suites], rows(format_cell)) + _few_note(cells)
+            + "\n\n### Grasp (partial success)\n\nThe share of the same episodes in which "
+            "the target object was grasped at some step.\n\n"
+            + markdown_table(["variant", *suites], rows(format_grasp)))
     intro = ("FlowVLA ablations (paper Q4): the full model against no visual CoT, no flow "
              "loss, and the grouped sequence, trained on the same data. " + CELL_NOTE)
     return _page("Ablations", intro, body, records)

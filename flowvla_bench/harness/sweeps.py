@@ -17,8 +17,8 @@ records at the end of every run.
 
 Layout under ``--out`` (stage 1 is shared by both sweeps when they share ``--out``)::
 
-    train/<suite>/<config>/<mode>/frac<F>/seed<S>/stage1-<steps>/
-    train/<suite>/<config>/<mode>/frac<F>/seed<S>/stage2-<steps>[-every<N>]/
+    train/<suite>/<config>/<mode>/frac<F>/seed<S>/stage1-<steps>[-wrist]/
+    train/<suite>/<config>/<mode>/frac<F>/seed<S>/stage2-<steps>[-every<N>][-wrist][-proprio]/
     ablations/<suite>/results/*.jsonl, ablations.md, episodes.csv
     convergence/<suite>/results/*.jsonl, convergence.csv, convergence.png, convergence.md
 """
@@ -61,6 +61,8 @@ class Budget:
     workers: int = 1
     threads: int = 1
     max_steps: int | None = None  # episode step limit override (tests only; recorded)
+    proprio: bool = False  # stage 2 also reads binned proprio tokens (see docs/flowvla.md)
+    wrist: bool = False  # every observation also has the eye-in-hand image
 
     @property
     def data_dir(self) -> Path:
@@ -112,8 +114,15 @@ class Budget:
         """The budget in one line, for tables and plots."""
         tasks = "all tasks" if self.tasks is None else f"tasks {self.tasks}"
         limit = f", step limit {self.max_steps}" if self.max_steps else ""
+        inputs = "".join(f", {name}" for name in self.inputs)
         return (f"config {self.config}, stage 1 {self.steps(1)} steps, stage 2 "
-                f"{self.steps(2)} steps, trials per task {self.trials} on {tasks}{limit}")
+                f"{self.steps(2)} steps{inputs}, trials per task {self.trials} on "
+                f"{tasks}{limit}")
+
+    @property
+    def inputs(self) -> list[str]:
+        """The optional observation inputs that are on, e.g. ``["proprio"]``."""
+        return [name for name in ("wrist", "proprio") if getattr(self, name)]
 
 
 def add_budget_args(p: argparse.ArgumentParser, default_out: str = "runs/sweeps") -> None:
@@ -132,6 +141,10 @@ def add_budget_args(p: argparse.ArgumentParser, default_out: str = "runs/sweeps"
     p.add_argument("--tasks", type=int, nargs="+", help="task indices (default: all)")
     p.add_argument("--workers", type=int, default=1, help="evaluation worker processes")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads for training")
+    p.add_argument("--proprio", action="store_true",
+                   help="stage 2 also reads binned proprio tokens")
+    p.add_argument("--wrist", action="store_true",
+                   help="every observation also has the eye-in-hand image")
     p.add_argument("--max-steps", type=int, help=argparse.SUPPRESS)  # tests: step limit
     p.add_argument("--out", default=default_out, help="sweep root folder")
 
@@ -142,7 +155,7 @@ def budget_from_args(ns: argparse.Namespace) -> Budget:
                     stage1_steps=ns.stage1_steps, stage2_steps=ns.stage2_steps,
                     batch_size=ns.batch_size, save_every=ns.save_every, trials=ns.trials,
                     tasks=ns.tasks, workers=ns.workers, threads=ns.threads,
-                    max_steps=ns.max_steps)
+                    max_steps=ns.max_steps, proprio=ns.proprio, wrist=ns.wrist)
     budget.check()
     return budget
 
@@ -212,6 +225,9 @@ def train_stage(budget: Budget, cell: Cell, stage: int, out: Path, init: Path | 
             "seed": cell.seed, "data_fraction": cell.fraction, "steps": steps,
             "batch_size": budget.batch_size, "eval_every": eval_every, **budget.hashes,
             "init_hash": checkpoint_hash(init) if init else None}
+    # only what is on: folders trained before these options existed still match
+    inputs = [name for name in budget.inputs if stage == 2 or name == "wrist"]
+    spec.update({name: True for name in inputs})
     _claim(out, spec)
     done = trained_step(out)
     if done == steps:
@@ -226,14 +242,17 @@ def train_stage(budget: Budget, cell: Cell, stage: int, out: Path, init: Path | 
                            mode=cell.mode, seed=cell.seed, data_fraction=cell.fraction,
                            init=init, steps=steps, batch_size=budget.batch_size,
                            save_every=budget.save_every, eval_every=eval_every,
-                           threads=budget.threads))
+                           threads=budget.threads, wrist=budget.wrist,
+                           proprio=budget.proprio and stage == 2))
 
 
 def train_cell(budget: Budget, cell: Cell, root: Path, eval_every: int = 0) -> Path:
     """Stage 1, then stage 2 from it; returns the stage-2 folder."""
     base = cell.folder(root, budget)
-    stage1 = train_stage(budget, cell, 1, base / f"stage1-{budget.steps(1)}")
-    name = f"stage2-{budget.steps(2)}" + (f"-every{eval_every}" if eval_every else "")
+    wrist = "-wrist" if budget.wrist else ""
+    stage1 = train_stage(budget, cell, 1, base / f"stage1-{budget.steps(1)}{wrist}")
+    name = (f"stage2-{budget.steps(2)}" + (f"-every{eval_every}" if eval_every else "")
+            + "".join(f"-{name}" for name in budget.inputs))
     train_stage(budget, cell, 2, base / name, init=stage1, eval_every=eval_every)
     return base / name
 
