@@ -179,8 +179,8 @@ def init_state(env, task: int, index: int) -> tuple[np.ndarray, str, int | None]
 
 class ActionNoise:
     """AR(1) Gaussian noise with stationary std ``std`` on the translation dims; rotation and
-    gripper are left alone (rotation noise breaks the experts' grasps: at std 0.2 on all six
-    dims half the episodes fail). ``std = 0`` returns the action unchanged."""
+    gripper are left alone (rotation noise breaks the experts' grasps far more often).
+    ``std = 0`` returns the action unchanged."""
 
     def __init__(self, std: float, seed: int):
         self.std, self.seed = std, seed
