@@ -142,3 +142,8 @@ def test_noise_injected_demo_records_the_expert_action_and_what_ran(tmp_path):
     assert "executed_actions" not in clean["demo"]
     n = min(len(demo["states"]), len(clean["demo"]["states"]))
     assert not np.array_equal(demo["states"][:n], clean["demo"]["states"][:n])
+
+
+def test_action_noise_out_of_range_is_refused_with_the_valid_range():
+    with pytest.raises(ValueError, match=r"--action-noise must be in \[0, 1\]"):
+        CollectConfig(suite=SUITE, action_noise=1.5)
