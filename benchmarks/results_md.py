@@ -165,7 +165,26 @@ def profile_section(r: dict) -> list[str]:
     return lines
 
 
-SECTIONS = {"env_throughput": env_section, "eval_throughput": eval_section,
+def render_section(r: dict) -> list[str]:
+    cams = list(r["runs"][0]["cameras"])
+    rows = [[str(x["size"]), *(f"{x['cameras'][c]['geoms_drawn']} / "
+                               f"{x['cameras'][c]['cpu_ms']:.2f}" for c in cams)]
+            for x in r["runs"]]
+    sweep = next(x for x in r["runs"] if x["size"] == r["sweep_size"])
+    lines = ["## Render cost (`render_cost.py`)", "", _machine(r["machine"]), "",
+             *_table(["size", *(f"{c}: geoms drawn / CPU ms" for c in cams)], rows), ""]
+    for c in cams:
+        row = sweep["cameras"][c]
+        top = ", ".join(f"{k} {v}" for k, v in list(row["by_object"].items())[:4])
+        lines.append(f"- {c} at {r['sweep_size']}², objects hidden one by one: "
+                     f"**{row['us_per_draw']:.0f} µs per drawn geom**, "
+                     f"{row['empty_frame_ms']:.2f} ms for an empty frame (least squares over "
+                     f"{len(row['sweep'])} scenes). Most drawn: {top}.")
+    return lines + [""]
+
+
+SECTIONS = {"env_throughput": env_section, "render_cost": render_section,
+            "eval_throughput": eval_section,
             "train_throughput": train_section, "inference_latency": latency_section,
             "profile_hotspots": profile_section}
 

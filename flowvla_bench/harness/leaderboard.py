@@ -43,6 +43,7 @@ LIBERO_SUITES = {"libero_spatial": "Spatial", "libero_object": "Object",
 ABLATIONS = {"flowvla": "full", "flowvla-no-cot": "no CoT",
              "flowvla-no-flow-loss": "no flow loss", "flowvla-grouped": "grouped"}
 WORLD_MODEL_AGENTS = {"flowvla": "FlowVLA", "flowvla-no-cot": "no CoT (UniVLA-style)",
+                      "flowvla-no-flow-loss": "no flow loss (flow tokens unsupervised)",
                       "copy-last-frame": "reference: copy v_t, zero flow",
                       "vq-reconstruction": "reference: tokenizer round trip (ceiling)"}
 WORLD_MODEL_METRICS = {"flow_epe": "flow EPE (px) ↓", "psnr": "PSNR (dB) ↑", "ssim": "SSIM ↑"}
@@ -247,7 +248,10 @@ def world_model_md(wm: pd.DataFrame, records: list[dict]) -> str:
              "held-out demos. Flow end-point error against the exact simulator flow (native "
              "resolution; no CoT predicts no flow, so its flow is DIS between its predicted "
              "frames), next-frame PSNR and SSIM at the tokenizer's resolution, one keyframe "
-             f"ahead (h=1) and {last} ahead (the drift). n is the number of rollouts.")
+             f"ahead (h=1) and {last} ahead (the drift). n is the number of rollouts. No "
+             "flow loss still emits flow tokens, which its training never scored; the grouped "
+             "sequence has no per-step v_t -> f_t -> v_{t+1} order to roll out, so it has no "
+             "row.")
     return _page("World model", intro, body, records)
 
 
