@@ -212,6 +212,9 @@ def test_baseline_acts_for_one_episode_through_flowvla_bench_run(agent, trained,
     (record,) = [json.loads(line) for line in out.read_text().splitlines()]
     assert record["agent"] == agent and record["train_seed"] == 0
     assert record["checkpoint_hash"] == checkpoint_hash(trained[agent])
+    meta = json.loads((trained[agent] / "meta.json").read_text())
+    assert record["data_hash"] == meta["data_hash"]
+    assert record.get("train_git_sha") == (meta.get("git_sha") or None)
     assert record["steps"] == 20 and record["failure_reason"] == "step limit 20 reached", record
 
 

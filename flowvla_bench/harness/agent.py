@@ -29,6 +29,7 @@ from __future__ import annotations
 import hashlib
 import importlib
 import inspect
+import json
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -163,6 +164,20 @@ def check_chunk(chunk: Any) -> tuple[np.ndarray | None, str | None]:
     if not np.all(np.isfinite(arr)):
         return None, "agent returned NaN or inf in its action chunk"
     return arr, None
+
+
+def checkpoint_provenance(path: Path | None) -> dict[str, str]:
+    """What a checkpoint folder's ``meta.json`` says it was trained on: ``data_hash`` and
+    ``train_git_sha``, where present (FlowVLA and the baselines write both)."""
+    meta_file = None if path is None else Path(path) / "meta.json"
+    if meta_file is None or not meta_file.is_file():
+        return {}
+    try:
+        meta = json.loads(meta_file.read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
+    out = {"data_hash": meta.get("data_hash"), "train_git_sha": meta.get("git_sha")}
+    return {k: str(v) for k, v in out.items() if v}
 
 
 def checkpoint_hash(path: Path) -> str:

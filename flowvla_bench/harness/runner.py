@@ -22,7 +22,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from flowvla_bench.harness.agent import AgentSpec
+from flowvla_bench.harness.agent import AgentSpec, checkpoint_provenance
 from flowvla_bench.harness.episode import EpisodeJob, Outcome
 from flowvla_bench.harness.results import (
     EPISODE_FIELDS,
@@ -89,7 +89,8 @@ def static_fields(cfg: RunConfig) -> dict[str, Any]:
     clash = sorted(set(cfg.extra) & (set(static) | set(EPISODE_FIELDS)))
     if clash:
         raise ValueError(f"RunConfig.extra may not set the standard record fields {clash}")
-    return {**cfg.extra, **static}
+    # what the checkpoint was trained on; a sweep's own fields (cfg.extra) take precedence
+    return {**checkpoint_provenance(cfg.spec.checkpoint), **cfg.extra, **static}
 
 
 def make_record(static: dict[str, Any], job: EpisodeJob, outcome: Outcome) -> dict[str, Any]:
