@@ -271,7 +271,8 @@ def step_checkpoints(stage2: Path, steps: int, every: int) -> list[Path]:
 def evaluate(budget: Budget, cell: Cell, checkpoint: Path, out: Path, command: str,
              sweep: str) -> list[dict[str, Any]]:
     """Run the harness on one checkpoint (only the episodes not yet recorded in ``out``);
-    every record also carries the training provenance of the checkpoint."""
+    every record also carries the training provenance of the checkpoint (the runner adds
+    its ``data_hash`` and ``train_git_sha``)."""
     from flowvla_bench.harness.agent import load_spec
     from flowvla_bench.harness.runner import RunConfig, run
 
@@ -280,8 +281,7 @@ def evaluate(budget: Budget, cell: Cell, checkpoint: Path, out: Path, command: s
     config = json.loads((checkpoint / "config.json").read_text())
     extra = {"sweep": sweep, "train_mode": cell.mode, "data_fraction": cell.fraction,
              "train_step": int(config["step"]), "train_config": budget.config,
-             "data_hash": meta["data_hash"], "vq_hash": meta["vq_hash"],
-             "fast_hash": meta["fast_hash"], "train_git_sha": meta.get("git_sha"),
+             "vq_hash": meta["vq_hash"], "fast_hash": meta["fast_hash"],
              "stage1_hash": meta.get("init_hash"), "budget": budget.statement()}
     spec = load_spec(cell.agent, checkpoint=str(checkpoint), train_seed=cell.seed)
     return run(RunConfig(spec=spec, suite=budget.suite, tasks=budget.task_list(),
