@@ -97,16 +97,20 @@ def main() -> None:
     path = write("render_cost", {"machine": info, "sweep_size": args.sweep_size,
                                  "frames": args.frames, "runs": runs})
     print(f"\nrender cost, git {info['git_sha']}, load {info['load_avg_start'][0]:.1f}\n")
-    print("| size | " + " | ".join(f"{c} geoms | {c} CPU ms" for c in CAMERAS) + " |")
+    smallest = runs[0]["cameras"]  # the ratio to the smallest size: what pixels cost
+    print("| size | " + " | ".join(f"{c} geoms | {c} CPU ms | vs smallest" for c in CAMERAS)
+          + " |")
     for r in runs:
         print(f"| {r['size']} | " + " | ".join(
-            f"{r['cameras'][c]['geoms_drawn']} | {r['cameras'][c]['cpu_ms']:.2f}"
-            for c in CAMERAS) + " |")
+            f"{r['cameras'][c]['geoms_drawn']} | {r['cameras'][c]['cpu_ms']:.2f} | "
+            f"{r['cameras'][c]['cpu_ms'] / smallest[c]['cpu_ms']:.2f}x" for c in CAMERAS) + " |")
     sweep = next(r for r in runs if r["size"] == args.sweep_size)
     for c in CAMERAS:
         row = sweep["cameras"][c]
-        print(f"{c}: {row['us_per_draw']:.0f} us per draw call, {row['empty_frame_ms']:.2f} ms "
-              f"for an empty frame; most drawn: {list(row['by_object'].items())[:4]}")
+        share = row["us_per_draw"] * row["geoms_drawn"] / 1e3 / row["cpu_ms"]
+        print(f"{c}: {row['us_per_draw']:.0f} us per draw call ({share:.0%} of the frame), "
+              f"{row['empty_frame_ms']:.2f} ms for an empty frame; most drawn: "
+              f"{list(row['by_object'].items())[:4]}")
     print(f"wrote {path}")
 
 

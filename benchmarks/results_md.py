@@ -179,7 +179,9 @@ def render_section(r: dict) -> list[str]:
         lines.append(f"- {c} at {r['sweep_size']}², objects hidden one by one: "
                      f"**{row['us_per_draw']:.0f} µs per drawn geom**, "
                      f"{row['empty_frame_ms']:.2f} ms for an empty frame (least squares over "
-                     f"{len(row['sweep'])} scenes). Most drawn: {top}.")
+                     f"{len(row['sweep'])} scenes): the draws are "
+                     f"{row['us_per_draw'] * row['geoms_drawn'] / 1e3 / row['cpu_ms']:.0%} of "
+                     f"the frame. Most drawn: {top}.")
     return lines + [""]
 
 
