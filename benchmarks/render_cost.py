@@ -88,6 +88,9 @@ def main() -> None:
     p.add_argument("--sweep-size", type=int, default=128)
     p.add_argument("--frames", type=int, default=60)
     args = p.parse_args()
+    if min(args.sizes + [args.sweep_size]) < 1 or args.frames < 1:
+        p.error(f"--sizes, --sweep-size and --frames must be >= 1, got sizes {args.sizes}, "
+                f"sweep size {args.sweep_size}, frames {args.frames}")
     info = machine()
     ctx = multiprocessing.get_context("spawn")
     runs = []
