@@ -1,8 +1,9 @@
 """Environment throughput, side by side in one run (a benchmark, not a test).
 
 Stock robosuite ``Lift`` (Panda, OSC_POSE, 20 Hz, ``hard_reset=False``) with two 128x128
-cameras against our LIBERO-style env with both cameras rendered every step, with the
-low-poly (default) and the full robot meshes; then physics alone: ours, ours through
+cameras against our LIBERO-style env with both cameras rendered every step: the default
+(low-poly robot, coarse tessellation), MuJoCo's own tessellation, and the full robot
+meshes (with MuJoCo's tessellation, the render path of before); then physics alone: ours, ours through
 robosuite's own controller and observable path, stock ``Lift``, and raw ``mujoco.mj_step``
 on our model (25 substeps per step: the limit). Each case runs in a fresh process
 (robosuite's EGL context and ``mujoco.Renderer``'s do not mix), ``--rounds`` times
@@ -24,8 +25,9 @@ import numpy as np
 STOCK = "stock robosuite Lift, 2 cameras"
 CASES = {
     STOCK: "stock_cams",
-    "ours, 2 cameras (low-poly robot, default)": "ours_lowpoly",
-    "ours, 2 cameras (full robot meshes)": "ours_full",
+    "ours, 2 cameras (low-poly robot, coarse tessellation: default)": "ours_lowpoly",
+    "ours, 2 cameras (low-poly robot, MuJoCo's tessellation)": "ours_fine",
+    "ours, 2 cameras (full robot meshes, MuJoCo's tessellation)": "ours_full",
     "stock robosuite Lift, no cameras": "stock_physics",
     "ours, no cameras, robosuite's control path": "ours_physics_robosuite",
     "ours, no cameras": "ours_physics",
@@ -43,11 +45,12 @@ def _stock(size: int, cameras: bool):
     return env
 
 
-def _ours(size: int, obs_mode: str, robot_mesh: str = "lowpoly", robosuite_path=False):
+def _ours(size: int, obs_mode: str, robot_mesh: str = "lowpoly", robosuite_path=False,
+          tessellation: str = "coarse"):
     from flowvla_bench.envs.task_env import TaskSuiteEnv
 
     env = TaskSuiteEnv(suite="libero_spatial", task=0, camera_size=size, obs_mode=obs_mode,
-                       robot_mesh=robot_mesh)
+                       robot_mesh=robot_mesh, tessellation=tessellation)
     env.reset(seed=0, options={"init_state": 0})
     env.scene.robosuite_observables = robosuite_path
     return env
@@ -66,8 +69,10 @@ def measure(case: str, size: int, steps: int) -> dict:
         env = _stock(size, False)
     elif case == "ours_lowpoly":
         env = _ours(size, "rgb")
+    elif case == "ours_fine":
+        env = _ours(size, "rgb", tessellation="full")
     elif case == "ours_full":
-        env = _ours(size, "rgb", "full")
+        env = _ours(size, "rgb", "full", tessellation="full")
     else:
         env = _ours(size, "proprio", robosuite_path=case == "ours_physics_robosuite")
     actions = iter(np.random.default_rng(0).uniform(-0.3, 0.3, (steps + 20, 7)))

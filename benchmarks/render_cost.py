@@ -1,15 +1,19 @@
-"""Where a camera frame's cost goes: draw calls against pixels (a benchmark, not a test).
+"""Where a camera frame's cost goes, and what the coarse tessellation buys and changes
+(a benchmark, not a test).
 
-For each camera of our LIBERO-style env (low-poly robot, culling on), at several image
-sizes: the geoms drawn and the CPU time of one render; then, at one size, the same render
-with whole objects hidden one after another (most-drawn first), and a least-squares line
-through (geoms drawn, ms): its slope is the cost of one draw call, its intercept the cost
-of a frame with nothing in it. llvmpipe transforms and rasterises on the CPU, so if the
-time barely moves with the pixel count but falls with the geom count, the frame is bound
-by per-draw overhead and fewer, merged geoms are the lever. Each size runs in a fresh
-process (one ``SceneRenderer`` per model).
+1. Cost: for each camera of our LIBERO-style env (low-poly robot, culling on), at several
+   image sizes, the CPU time of one render with MuJoCo's own tessellation (``full``) and
+   with ours (``coarse``, the default), each in a fresh process (one ``SceneRenderer`` per
+   model). llvmpipe transforms every vertex on the CPU, so the vertex count, not the
+   pixels or the number of draw calls, sets the price.
+2. Parts: at one size, the same render with one part of the scene hidden at a time (the
+   robot, the room, the table, the task's objects, everything): what each part costs.
+3. Fidelity: one process steps a coarse and a full env with the same scripted-expert
+   actions and compares their frames: PSNR, the share of pixels whose body mask agrees,
+   and, with ``--vq``, the share of VQ tokens a trained tokenizer gives both the same.
 
-    python benchmarks/render_cost.py [--sizes 32 64 128 256] [--sweep-size 128] [--frames 60]
+    python benchmarks/render_cost.py [--sizes 32 64 128 256] [--parts-size 128]
+        [--frames 60] [--vq ckpt/vq-mini-spatial]
 """
 
 from __future__ import annotations
@@ -17,67 +21,99 @@ from __future__ import annotations
 import argparse
 import multiprocessing
 import os
-from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
 CAMERAS = ("agentview", "robot0_eye_in_hand")
+TESSELLATIONS = ("full", "coarse")
+IMAGE_KEYS = {"agentview": "agentview_rgb", "robot0_eye_in_hand": "eye_in_hand_rgb"}
 
 
-def _drawn_roots(env, camera: str) -> Counter:
-    """Drawn geoms of ``camera``'s scene, counted by the root body they hang from."""
-    import mujoco
+def _parts(m) -> dict[str, np.ndarray]:
+    """Geom masks of the scene's parts: the robot, the room (floor and walls), the table,
+    and the task's objects."""
+    from flowvla_bench.sim.rendering import ROBOT_PREFIXES
 
-    m, r = env.scene.mj_model, env.renderer
-    r._update(camera)
-    scene = r._renderer.scene
-    roots: Counter = Counter()
-    for i in range(scene.ngeom):
-        g = scene.geoms[i]
-        if g.objtype == mujoco.mjtObj.mjOBJ_GEOM:
-            roots[int(m.body_rootid[m.geom_bodyid[g.objid]])] += 1
-    return roots
+    names = [m.body(b).name for b in range(m.nbody)]
+    robot = np.array([n.startswith(ROBOT_PREFIXES) for n in names])[m.geom_bodyid]
+    room = m.geom_bodyid == 0
+    table = m.geom_bodyid == m.body("table").id
+    return {"robot": robot, "room": room, "table": table, "objects": ~(robot | room | table),
+            "everything": np.ones(m.ngeom, bool)}
 
 
-def measure(size: int, frames: int, sweep: bool) -> dict:
+def measure(size: int, tessellation: str, frames: int, parts: bool) -> dict:
     os.environ.setdefault("MUJOCO_GL", "egl")
     from _common import quiet_logs, timed
 
     quiet_logs()
-    import mujoco
-
     from flowvla_bench.envs.task_env import TaskSuiteEnv
     from flowvla_bench.sim.rendering import HIDDEN_GROUP
 
-    env = TaskSuiteEnv(suite="libero_spatial", task=0, camera_size=size, obs_mode="rgb")
+    env = TaskSuiteEnv(suite="libero_spatial", task=0, camera_size=size,
+                       tessellation=tessellation)
     env.reset(seed=0, options={"init_state": 0})
-    m = env.scene.mj_model
-    out: dict = {"size": size, "cameras": {}}
+    m, r = env.scene.mj_model, env.renderer
+    out: dict = {"size": size, "tessellation": tessellation, "cameras": {}}
     for cam in CAMERAS:
-        roots = _drawn_roots(env, cam)
-        _, cpu = timed(lambda cam=cam: env.renderer.render(cam), frames, warmup=3)
-        row = {"geoms_drawn": sum(roots.values()), "cpu_ms": cpu * 1e3,
-               "by_object": {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or "world": n
-                             for b, n in roots.most_common()}}
-        if sweep:  # hide whole objects, most-drawn first, and time each scene
-            points, groups = [], m.geom_group.copy()
+        _, cpu = timed(lambda cam=cam: r.render(cam), frames, warmup=3)
+        row = {"cpu_ms": cpu * 1e3}
+        if parts:
+            groups, row["hidden_ms"] = m.geom_group.copy(), {}
             try:
-                for k in range(len(roots) + 1):
-                    hidden = [b for b, _ in roots.most_common()[:k]]
+                for part, mask in _parts(m).items():
                     m.geom_group[:] = groups
-                    m.geom_group[np.isin(m.body_rootid[m.geom_bodyid], hidden)] = HIDDEN_GROUP
-                    drawn = sum(_drawn_roots(env, cam).values())
-                    _, c = timed(lambda cam=cam: env.renderer.render(cam), frames, warmup=2)
-                    points.append((drawn, c * 1e3))
+                    m.geom_group[mask & (groups != HIDDEN_GROUP)] = HIDDEN_GROUP
+                    _, c = timed(lambda cam=cam: r.render(cam), frames, warmup=2)
+                    row["hidden_ms"][part] = c * 1e3
             finally:
                 m.geom_group[:] = groups
-            x, y = np.array(points).T
-            slope, intercept = np.polyfit(x, y, 1)
-            row.update(sweep=points, us_per_draw=slope * 1e3, empty_frame_ms=intercept)
         out["cameras"][cam] = row
     env.close()
     return out
+
+
+def fidelity(size: int, steps: int, every: int, vq_path: str | None) -> dict:
+    """Coarse against full frames along one scripted-expert episode."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from _common import quiet_logs
+
+    quiet_logs()
+    from flowvla_bench.envs.task_env import TaskSuiteEnv
+    from flowvla_bench.experts.scripted import ScriptedExpert
+
+    vq = None
+    if vq_path:
+        from flowvla_bench.models.vq import VQTokenizer
+
+        vq = VQTokenizer.load(vq_path).eval()
+    envs = {t: TaskSuiteEnv(suite="libero_spatial", task=0, camera_size=size, tessellation=t)
+            for t in TESSELLATIONS}
+    obs = {t: e.reset(options={"init_state": 0})[0] for t, e in envs.items()}
+    expert = ScriptedExpert(envs["coarse"].scene)
+    psnr, masks, tokens = ({c: [] for c in CAMERAS} for _ in range(3))
+    for step in range(steps):
+        if step % every == 0:
+            for cam in CAMERAS:
+                a, b = (obs[t][IMAGE_KEYS[cam]] for t in TESSELLATIONS)
+                mse = ((a.astype(np.float64) - b) ** 2).mean()
+                psnr[cam].append(10 * np.log10(255**2 / max(mse, 1e-12)))
+                seg = [envs[t].renderer.render_depth_and_bodies(cam)[1] for t in TESSELLATIONS]
+                masks[cam].append(float((seg[0] == seg[1]).mean()))
+                if vq is not None:
+                    codes = vq.encode(np.stack([a, b]))
+                    tokens[cam].append(float((codes[0] == codes[1]).float().mean()))
+        action = np.asarray(expert.act(), dtype=np.float64)
+        obs = {t: e.step(action)[0] for t, e in envs.items()}
+    for e in envs.values():
+        e.close()
+    return {"size": size, "frames_compared": len(psnr[CAMERAS[0]]), "vq": vq_path,
+            "cameras": {c: {"psnr_db": float(np.mean(psnr[c])),
+                            "psnr_min_db": float(np.min(psnr[c])),
+                            "mask_agreement": float(np.mean(masks[c])),
+                            "token_agreement": float(np.mean(tokens[c])) if tokens[c] else None}
+                        for c in CAMERAS}}
 
 
 def main() -> None:
@@ -85,35 +121,48 @@ def main() -> None:
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sizes", type=int, nargs="+", default=[32, 64, 128, 256])
-    p.add_argument("--sweep-size", type=int, default=128)
+    p.add_argument("--parts-size", type=int, default=128)
     p.add_argument("--frames", type=int, default=60)
+    p.add_argument("--fidelity-steps", type=int, default=120)
+    p.add_argument("--vq", default=None, help="a VQ checkpoint for the token agreement")
     args = p.parse_args()
-    if min(args.sizes + [args.sweep_size]) < 1 or args.frames < 1:
-        p.error(f"--sizes, --sweep-size and --frames must be >= 1, got sizes {args.sizes}, "
-                f"sweep size {args.sweep_size}, frames {args.frames}")
+    if min(args.sizes + [args.parts_size]) < 1 or args.frames < 1 or args.fidelity_steps < 1:
+        p.error(f"--sizes, --parts-size, --frames and --fidelity-steps must be >= 1, got "
+                f"sizes {args.sizes}, parts size {args.parts_size}, frames {args.frames}, "
+                f"fidelity steps {args.fidelity_steps}")
+    if args.vq and not os.path.isdir(args.vq):
+        p.error(f"--vq {args.vq}: no such checkpoint directory")
     info = machine()
     ctx = multiprocessing.get_context("spawn")
     runs = []
-    for size in sorted(set(args.sizes) | {args.sweep_size}):
-        with ProcessPoolExecutor(1, mp_context=ctx) as pool:
-            runs.append(pool.submit(measure, size, args.frames, size == args.sweep_size).result())
-    path = write("render_cost", {"machine": info, "sweep_size": args.sweep_size,
-                                 "frames": args.frames, "runs": runs})
+    for size in sorted(set(args.sizes) | {args.parts_size}):
+        for tess in TESSELLATIONS:
+            with ProcessPoolExecutor(1, mp_context=ctx) as pool:
+                runs.append(pool.submit(measure, size, tess, args.frames,
+                                        size == args.parts_size and tess == "coarse").result())
+    with ProcessPoolExecutor(1, mp_context=ctx) as pool:
+        fid = pool.submit(fidelity, args.parts_size, args.fidelity_steps, 10, args.vq).result()
+    path = write("render_cost", {"machine": info, "parts_size": args.parts_size,
+                                 "frames": args.frames, "runs": runs, "fidelity": fid})
     print(f"\nrender cost, git {info['git_sha']}, load {info['load_avg_start'][0]:.1f}\n")
-    smallest = runs[0]["cameras"]  # the ratio to the smallest size: what pixels cost
-    print("| size | " + " | ".join(f"{c} geoms | {c} CPU ms | vs smallest" for c in CAMERAS)
-          + " |")
-    for r in runs:
-        print(f"| {r['size']} | " + " | ".join(
-            f"{r['cameras'][c]['geoms_drawn']} | {r['cameras'][c]['cpu_ms']:.2f} | "
-            f"{r['cameras'][c]['cpu_ms'] / smallest[c]['cpu_ms']:.2f}x" for c in CAMERAS) + " |")
-    sweep = next(r for r in runs if r["size"] == args.sweep_size)
+    by = {(r["size"], r["tessellation"]): r["cameras"] for r in runs}
+    print("| size | " + " | ".join(f"{c} full / coarse CPU ms | ratio" for c in CAMERAS) + " |")
+    for size in sorted({s for s, _ in by}):
+        full, coarse = by[size, "full"], by[size, "coarse"]
+        print(f"| {size} | " + " | ".join(
+            f"{full[c]['cpu_ms']:.2f} / {coarse[c]['cpu_ms']:.2f} | "
+            f"{full[c]['cpu_ms'] / coarse[c]['cpu_ms']:.2f}x" for c in CAMERAS) + " |")
     for c in CAMERAS:
-        row = sweep["cameras"][c]
-        share = row["us_per_draw"] * row["geoms_drawn"] / 1e3 / row["cpu_ms"]
-        print(f"{c}: {row['us_per_draw']:.0f} us per draw call ({share:.0%} of the frame), "
-              f"{row['empty_frame_ms']:.2f} ms for an empty frame; most drawn: "
-              f"{list(row['by_object'].items())[:4]}")
+        row = by[args.parts_size, "coarse"][c]
+        costs = ", ".join(f"{part} {row['cpu_ms'] - ms:.2f}"
+                          for part, ms in row["hidden_ms"].items() if part != "everything")
+        print(f"{c} at {args.parts_size}², coarse, {row['cpu_ms']:.2f} ms: hiding a part saves "
+              f"(ms) {costs}; an empty frame costs {row['hidden_ms']['everything']:.2f}")
+        f = fid["cameras"][c]
+        tok = ("" if f["token_agreement"] is None
+               else f", VQ tokens equal {f['token_agreement']:.1%}")
+        print(f"  coarse vs full over {fid['frames_compared']} frames: PSNR {f['psnr_db']:.1f} dB "
+              f"(min {f['psnr_min_db']:.1f}), masks agree {f['mask_agreement']:.2%}{tok}")
     print(f"wrote {path}")
 
 

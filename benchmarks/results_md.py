@@ -166,22 +166,30 @@ def profile_section(r: dict) -> list[str]:
 
 
 def render_section(r: dict) -> list[str]:
+    by = {(x["size"], x["tessellation"]): x["cameras"] for x in r["runs"]}
     cams = list(r["runs"][0]["cameras"])
-    rows = [[str(x["size"]), *(f"{x['cameras'][c]['geoms_drawn']} / "
-                               f"{x['cameras'][c]['cpu_ms']:.2f}" for c in cams)]
-            for x in r["runs"]]
-    sweep = next(x for x in r["runs"] if x["size"] == r["sweep_size"])
+    def cell(size: int, c: str) -> str:
+        full, coarse = by[size, "full"][c]["cpu_ms"], by[size, "coarse"][c]["cpu_ms"]
+        return f"{full:.2f} / {coarse:.2f} ({full / coarse:.2f}x)"
+
+    rows = [[str(size), *(cell(size, c) for c in cams)] for size in sorted({s for s, _ in by})]
     lines = ["## Render cost (`render_cost.py`)", "", _machine(r["machine"]), "",
-             *_table(["size", *(f"{c}: geoms drawn / CPU ms" for c in cams)], rows), ""]
+             *_table(["size", *(f"{c}: full / coarse tessellation, CPU ms" for c in cams)], rows),
+             ""]
+    size, fid = r["parts_size"], r["fidelity"]
     for c in cams:
-        row = sweep["cameras"][c]
-        top = ", ".join(f"{k} {v}" for k, v in list(row["by_object"].items())[:4])
-        lines.append(f"- {c} at {r['sweep_size']}², objects hidden one by one: "
-                     f"**{row['us_per_draw']:.0f} µs per drawn geom**, "
-                     f"{row['empty_frame_ms']:.2f} ms for an empty frame (least squares over "
-                     f"{len(row['sweep'])} scenes): the draws are "
-                     f"{row['us_per_draw'] * row['geoms_drawn'] / 1e3 / row['cpu_ms']:.0%} of "
-                     f"the frame. Most drawn: {top}.")
+        row = by[size, "coarse"][c]
+        saved = ", ".join(f"{p} {row['cpu_ms'] - ms:.2f}" for p, ms in row["hidden_ms"].items()
+                          if p != "everything")
+        f = fid["cameras"][c]
+        tok = ("" if f["token_agreement"] is None else
+               f"; a trained VQ tokenizer (`{fid['vq']}`) gives {f['token_agreement']:.1%} of "
+               "tokens the same")
+        lines += [f"- {c} at {size}², coarse ({row['cpu_ms']:.2f} ms): hiding a part saves "
+                  f"(CPU ms) {saved}; an empty frame costs {row['hidden_ms']['everything']:.2f}.",
+                  f"  Coarse against full over {fid['frames_compared']} frames of an expert "
+                  f"episode: PSNR {f['psnr_db']:.1f} dB (lowest {f['psnr_min_db']:.1f}), body "
+                  f"masks agree on {f['mask_agreement']:.2%} of pixels{tok}."]
     return lines + [""]
 
 

@@ -215,7 +215,36 @@ def test_baseline_acts_for_one_episode_through_flowvla_bench_run(agent, trained,
     meta = json.loads((trained[agent] / "meta.json").read_text())
     assert record["data_hash"] == meta["data_hash"]
     assert record.get("train_git_sha") == (meta.get("git_sha") or None)
+    # evaluated in frames rendered the way its training data was (these synthetic demos
+    # record no render settings, so they read as the defaults of before)
+    assert meta["render"] == {"robot_mesh": "lowpoly", "tessellation": "full"}
+    assert record["env_kwargs"] == meta["render"]
     assert record["steps"] == 20 and record["failure_reason"] == "step limit 20 reached", record
+
+
+def test_agents_are_evaluated_with_their_datas_render_settings(tmp_path):
+    from flowvla_bench.data.layout import DatasetError, render_settings
+    from flowvla_bench.harness.agent import AgentSpec
+
+    old, new = tmp_path / "old", tmp_path / "new"
+    old.mkdir(), new.mkdir()
+    (old / "meta.json").write_text(json.dumps({"data_hash": "abc"}))  # before it was recorded
+    (new / "meta.json").write_text(json.dumps({"data_hash": "abc", "render": {
+        "robot_mesh": "lowpoly", "tessellation": "coarse"}}))
+    spec = AgentSpec("bc", "m:C", checkpoint=old)
+    assert spec.env_kwargs() == {"robot_mesh": "lowpoly", "tessellation": "full"}
+    assert AgentSpec("bc", "m:C", checkpoint=new).env_kwargs()["tessellation"] == "coarse"
+    assert AgentSpec("bc", "m:C", checkpoint=old,
+                     env={"tessellation": "coarse"}).env_kwargs()["tessellation"] == "coarse"
+    assert AgentSpec("random", "m:C").env_kwargs() == {}
+    files = []
+    for name, kwargs in (("a", {"tessellation": "coarse"}), ("b", {})):
+        files.append(tmp_path / f"{name}.hdf5")
+        with h5py.File(files[-1], "w") as f:
+            f.create_group("data").attrs["env_args"] = json.dumps({"env_kwargs": kwargs})
+    assert render_settings(files[1:])["tessellation"] == "full"
+    with pytest.raises(DatasetError, match="rendered differently"):
+        render_settings(files)
 
 
 def test_shaped_reward_rises_through_the_stages_of_an_expert_episode():

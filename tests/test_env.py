@@ -113,13 +113,15 @@ def test_unknown_task_lists_valid_ones(env):
         env.reset(options={"colour": "x"})
 
 
-def test_unknown_suite_and_obs_mode():
+def test_unknown_suite_obs_mode_and_tessellation():
     from flowvla_bench.envs.task_env import TaskSuiteEnv
 
     with pytest.raises(ValueError, match="valid suites"):
         TaskSuiteEnv(suite="libero_nope")
     with pytest.raises(ValueError, match="obs_mode"):
         TaskSuiteEnv(obs_mode="depth")
+    with pytest.raises(ValueError, match=r"tessellation must be one of \('coarse', 'full'\)"):
+        TaskSuiteEnv(tessellation="low")
 
 
 def test_instability_ends_episode_with_reason(env):

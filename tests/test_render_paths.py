@@ -120,3 +120,38 @@ def test_frustum_culling_leaves_every_image_and_mask_bit_identical(actions):
         assert culled_any["robot0_eye_in_hand"] > 0, "the wrist camera culls something"
     finally:
         env.close()
+
+
+def test_coarse_tessellation_keeps_physics_and_masks_and_images_close(actions):
+    """The coarse tessellation (the default) changes only curved silhouettes by a pixel or so,
+    and rendering at all never changes the physics (the unrendered env is the reference)."""
+    coarse = TaskSuiteEnv(suite="libero_spatial", task=0, camera_size=64)
+    full = TaskSuiteEnv(suite="libero_spatial", task=0, camera_size=64, tessellation="full")
+    unrendered = TaskSuiteEnv(suite="libero_spatial", task=0, obs_mode="proprio")
+    try:
+        for env in (coarse, full, unrendered):
+            env.reset(options={"init_state": 1})
+        slices = [env.scene.mj_model.vis.quality.numslices for env in (coarse, full)]
+        assert slices[0] < slices[1]
+        checked = 0
+        for i, a in enumerate(actions):
+            obs = [env.step(a)[0] for env in (coarse, full, unrendered)]
+            assert np.array_equal(obs[0]["proprio"], obs[2]["proprio"])
+            assert np.array_equal(coarse.scene.mj_data.qpos, unrendered.scene.mj_data.qpos), \
+                f"physics differs from the unrendered env at step {i}"
+            assert np.array_equal(full.scene.mj_data.qpos, unrendered.scene.mj_data.qpos)
+            if i % 15:
+                continue
+            for key, cam in (("agentview_rgb", "agentview"),
+                             ("eye_in_hand_rgb", "robot0_eye_in_hand")):
+                seg = [env.renderer.render_depth_and_bodies(cam)[1] for env in (coarse, full)]
+                agree = (seg[0] == seg[1]).mean()
+                assert agree > 0.98, f"{cam}, step {i}: masks agree on only {agree:.1%}"
+                a_img, b_img = (o[key].astype(np.float64) for o in obs[:2])
+                psnr = 10 * np.log10(255**2 / max(((a_img - b_img) ** 2).mean(), 1e-12))
+                assert psnr > 30, f"{cam}, step {i}: images {psnr:.1f} dB apart"
+                checked += 1
+        assert checked >= 8
+    finally:
+        for env in (coarse, full, unrendered):
+            env.close()

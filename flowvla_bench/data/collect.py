@@ -62,6 +62,7 @@ class CollectConfig:
     all_frames: bool = False
     camera_size: int = 128
     robot_mesh: str = "lowpoly"
+    tessellation: str = "coarse"
     tasks: tuple[int, ...] | None = None
     # Render both cameras at every step while stepping, instead of re-rendering from states
     # (the slow baseline of benchmarks/collect_throughput.py; implies all frames).
@@ -89,7 +90,7 @@ class CollectConfig:
         return {"keyframe_every": self.keyframe_every,
                 "all_frames": bool(self.all_frames or self.live_render),
                 "camera_size": self.camera_size, "robot_mesh": self.robot_mesh,
-                "action_noise": self.action_noise}
+                "tessellation": self.tessellation, "action_noise": self.action_noise}
 
     def indices(self) -> range:
         """The init-state indices this collection covers."""
@@ -115,7 +116,7 @@ def _task_env(config: CollectConfig, task: int):
     from flowvla_bench.envs.task_env import TaskSuiteEnv
     from flowvla_bench.sim.rendering import SceneRenderer
 
-    key = (config.suite, task, config.camera_size, config.robot_mesh)
+    key = (config.suite, task, config.camera_size, config.robot_mesh, config.tessellation)
     if _WORKER.get("key") != key:
         if "env" in _WORKER:
             _WORKER["renderer"].close()
@@ -124,7 +125,8 @@ def _task_env(config: CollectConfig, task: int):
         # The env renders nothing in proprio mode, so this is the model's only renderer
         # (a second SceneRenderer would apply the low-poly robot edit twice).
         renderer = SceneRenderer(env.scene.mj_model, env.scene.mj_data, config.camera_size,
-                                 config.camera_size, config.robot_mesh)
+                                 config.camera_size, config.robot_mesh,
+                                 tessellation=config.tessellation)
         if not _WORKER:
             atexit.register(_close_worker)  # runs before EGL's own atexit teardown
         _WORKER.update(key=key, env=env, renderer=renderer)
@@ -307,7 +309,7 @@ def _merged_entries(path: Path) -> tuple[dict[int, str], dict[int, str], dict[st
 def _check_recording(config: CollectConfig, where: Path, recorded: dict[str, Any]) -> None:
     want = config.recording()
     # a key older collections did not record had its default value then
-    defaults = {"action_noise": 0.0}
+    defaults = {"action_noise": 0.0, "tessellation": "full"}
     diff = {k: (recorded.get(k, defaults.get(k)), v) for k, v in want.items()
             if recorded.get(k, defaults.get(k)) != v}
     if diff:
@@ -401,7 +403,8 @@ def merge_task(config: CollectConfig, task: int) -> dict[str, Any] | None:
                                            "camera_names": list(IMAGE_OBS.values()),
                                            "camera_heights": config.camera_size,
                                            "camera_widths": config.camera_size,
-                                           "robot_mesh": config.robot_mesh}}
+                                           "robot_mesh": config.robot_mesh,
+                                           "tessellation": config.tessellation}}
                 problem = {"problem_name": suite.task_names[task], "domain_name": suite.name,
                            "language_instruction": spec.language}
                 data.attrs.update({

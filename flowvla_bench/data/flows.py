@@ -136,8 +136,11 @@ class ExactFlow:
         suite = get_suite(args["suite"])
         self.scene = BDDLScene(load_bddl(suite.task_files[args["task_index"]]))
         size = args["env_kwargs"]["camera_heights"]
+        # datasets from before a setting was recorded were rendered with its value then
+        kwargs = args["env_kwargs"]
         self.renderer = SceneRenderer(self.scene.mj_model, self.scene.mj_data, size, size,
-                                      args["env_kwargs"].get("robot_mesh", "lowpoly"))
+                                      kwargs.get("robot_mesh", "lowpoly"),
+                                      tessellation=kwargs.get("tessellation", "full"))
 
     def frames(self, state: np.ndarray) -> dict[str, Any]:
         from flowvla_bench.sim.flow import capture

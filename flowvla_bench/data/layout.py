@@ -136,6 +136,25 @@ def read_demo(f: h5py.File, name: str) -> dict[str, Any]:
     return demo
 
 
+# how a dataset's frames were rendered, with the values of the days before each was recorded
+RENDER_DEFAULTS = {"robot_mesh": "lowpoly", "tessellation": "full"}
+
+
+def render_settings(files) -> dict[str, str]:
+    """The render settings the datasets' frames were made with; they must all agree, so
+    that an agent trained on them can be evaluated in the env that made them."""
+    found: dict[str, dict[str, str]] = {}
+    for path in files:
+        with h5py.File(path, "r") as f:
+            kwargs = dataset_attrs(f).get("env_args", {}).get("env_kwargs", {})
+        found[str(path)] = {k: kwargs.get(k, v) for k, v in RENDER_DEFAULTS.items()}
+    settings = {tuple(s.items()) for s in found.values()}
+    if len(settings) > 1:
+        raise DatasetError("the datasets were rendered differently (" + "; ".join(
+            f"{p}: {s}" for p, s in found.items()) + "); train on data made one way")
+    return dict(next(iter(settings), RENDER_DEFAULTS.items()))
+
+
 def dataset_attrs(f: h5py.File) -> dict[str, Any]:
     """The ``data`` attributes, JSON ones decoded."""
     attrs = dict(f["data"].attrs)

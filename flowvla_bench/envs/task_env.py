@@ -20,7 +20,7 @@ from flowvla_bench.sim.init_states import (
     load_init_states,
     save_init_states,
 )
-from flowvla_bench.sim.rendering import SceneRenderer
+from flowvla_bench.sim.rendering import TESSELLATIONS, SceneRenderer
 from flowvla_bench.sim.scene import CAMERAS, BDDLScene
 
 logger = logging.getLogger(__name__)
@@ -39,6 +39,8 @@ class TaskSuiteEnv(gym.Env):
         camera_size: height and width of both camera images.
         obs_mode: ``"rgb"`` (images and proprio) or ``"proprio"`` (no rendering at all).
         robot_mesh: ``"lowpoly"`` (fast, default) or ``"full"`` robot visual meshes.
+        tessellation: ``"coarse"`` (fast, default) or ``"full"`` (MuJoCo's) tessellation of
+            round geoms and box faces (``sim/rendering.py``).
         render_mode: ``None`` or ``"rgb_array"`` (the agentview image).
         variant: domain-shift variant, e.g. ``"lighting=darker,camera=alt1"``
             (``envs/variants.py``); ``reset(options={"variant": ...})`` overrides it for
@@ -57,7 +59,11 @@ class TaskSuiteEnv(gym.Env):
 
     def __init__(self, suite: str | Suite = "libero_spatial", task: int | str | None = None,
                  camera_size: int = 128, obs_mode: str = "rgb", robot_mesh: str = "lowpoly",
-                 render_mode: str | None = None, variant: str | dict | None = None):
+                 render_mode: str | None = None, variant: str | dict | None = None,
+                 tessellation: str = "coarse"):
+        if tessellation not in TESSELLATIONS:
+            raise ValueError(f"tessellation must be one of {tuple(TESSELLATIONS)}, "
+                             f"got {tessellation!r}")
         if obs_mode not in ("rgb", "proprio"):
             raise ValueError(f"obs_mode must be 'rgb' or 'proprio', got {obs_mode!r}")
         if render_mode not in (None, "rgb_array"):
@@ -65,7 +71,7 @@ class TaskSuiteEnv(gym.Env):
         self.suite: Suite = suite if isinstance(suite, Suite) else get_suite(suite)
         self.fixed_task = None if task is None else self.suite.task_index(task)
         self.camera_size, self.obs_mode, self.robot_mesh = camera_size, obs_mode, robot_mesh
-        self.render_mode = render_mode
+        self.render_mode, self.tessellation = render_mode, tessellation
         self.variant = variants.parse_variant(variant)
         self.active_variant = self.variant
         self.looks: variants.SceneLooks | None = None
@@ -141,7 +147,7 @@ class TaskSuiteEnv(gym.Env):
             with self.looks.unapplied():  # the renderer's model edits become the base look
                 self.renderer = SceneRenderer(self.scene.mj_model, self.scene.mj_data,
                                               self.camera_size, self.camera_size,
-                                              self.robot_mesh)
+                                              self.robot_mesh, tessellation=self.tessellation)
         return self.renderer.render(CAMERAS[camera])
 
     # ----------------------------------------------------------------- gym API

@@ -65,6 +65,11 @@ class AgentSpec:
     def checkpoint_hash(self) -> str | None:
         return None if self.checkpoint is None else checkpoint_hash(self.checkpoint)
 
+    def env_kwargs(self) -> dict[str, Any]:
+        """gym.make keywords: the render settings of the checkpoint's training data (an
+        agent is evaluated in frames made the way its data was), then the spec's ``[env]``."""
+        return {**checkpoint_render(self.checkpoint), **self.env}
+
 
 def agents_dir() -> Path:
     """The built-in spec files (``agents/`` in the repo, ``flowvla_bench.agents`` in a wheel)."""
@@ -166,9 +171,8 @@ def check_chunk(chunk: Any) -> tuple[np.ndarray | None, str | None]:
     return arr, None
 
 
-def checkpoint_provenance(path: Path | None) -> dict[str, str]:
-    """What a checkpoint folder's ``meta.json`` says it was trained on: ``data_hash`` and
-    ``train_git_sha``, where present (FlowVLA and the baselines write both)."""
+def _checkpoint_meta(path: Path | None) -> dict[str, Any]:
+    """A checkpoint folder's ``meta.json`` (FlowVLA and the baselines write one), or {}."""
     meta_file = None if path is None else Path(path) / "meta.json"
     if meta_file is None or not meta_file.is_file():
         return {}
@@ -176,8 +180,23 @@ def checkpoint_provenance(path: Path | None) -> dict[str, str]:
         meta = json.loads(meta_file.read_text())
     except (OSError, json.JSONDecodeError):
         return {}
+    return meta if isinstance(meta, dict) else {}
+
+
+def checkpoint_provenance(path: Path | None) -> dict[str, str]:
+    """What a checkpoint says it was trained on: ``data_hash`` and ``train_git_sha``."""
+    meta = _checkpoint_meta(path)
     out = {"data_hash": meta.get("data_hash"), "train_git_sha": meta.get("git_sha")}
     return {k: str(v) for k, v in out.items() if v}
+
+
+def checkpoint_render(path: Path | None) -> dict[str, str]:
+    """How the frames a checkpoint was trained on were rendered (``meta.json``'s ``render``).
+    A checkpoint made before that was recorded, trained on data, used the defaults of then."""
+    from flowvla_bench.data.layout import RENDER_DEFAULTS
+
+    meta = _checkpoint_meta(path)
+    return dict(meta.get("render") or (RENDER_DEFAULTS if "data_hash" in meta else {}))
 
 
 def checkpoint_hash(path: Path) -> str:

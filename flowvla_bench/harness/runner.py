@@ -85,7 +85,7 @@ def static_fields(cfg: RunConfig) -> dict[str, Any]:
     static = {"kind": "episode", "agent": cfg.spec.name,
               "checkpoint": str(cfg.spec.checkpoint) if cfg.spec.checkpoint else None,
               "checkpoint_hash": cfg.spec.checkpoint_hash(), "train_seed": cfg.spec.train_seed,
-              "command": cfg.command, **provenance()}
+              "env_kwargs": cfg.spec.env_kwargs(), "command": cfg.command, **provenance()}
     clash = sorted(set(cfg.extra) & (set(static) | set(EPISODE_FIELDS)))
     if clash:
         raise ValueError(f"RunConfig.extra may not set the standard record fields {clash}")
@@ -127,7 +127,7 @@ class EpisodeWorker:
             self.close()
             try:
                 self.env = make_env(suite, job.task_index, job.variant, self.agent.observation,
-                                    self.spec.env, job.max_steps)
+                                    self.spec.env_kwargs(), job.max_steps)
             except Exception as exc:
                 raise WorkerFatal(f"cannot make the env for {key}: "
                                   f"{type(exc).__name__}: {exc}") from exc

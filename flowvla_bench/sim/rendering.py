@@ -10,6 +10,10 @@ that camera's scene (``cull=True``): llvmpipe transforms every vertex it is give
 not, and the wrist camera sees a small part of the scene. With shadows and reflections off
 nothing outside the frustum can change a pixel, so the images are bit-identical
 (``tests/test_render_paths.py``).
+
+Round geoms and boxes are tessellated coarsely (``tessellation="coarse"``, the default):
+llvmpipe pays per vertex, and MuJoCo's defaults (28 slices by 16 stacks, box faces as 4x4
+quads) cost more than the draw calls themselves. Only ``model.vis.quality`` changes.
 """
 
 from __future__ import annotations
@@ -26,6 +30,8 @@ from flowvla_bench.sim.gl_backend import GL_PACKAGES
 ROBOT_PREFIXES = ("robot0_", "gripper0_", "mount0_", "fixed_mount0_")
 VISUAL_GROUP, COLLISION_GROUP, HIDDEN_GROUP = 1, 0, 5
 ROBOT_MESHES = ("lowpoly", "full")
+# vis.quality (numquads, numslices, numstacks); None keeps the model's own (MuJoCo: 4, 28, 16)
+TESSELLATIONS = {"coarse": (1, 16, 6), "full": None}
 
 
 def make_fast(model: mujoco.MjModel, shadows: bool = False, msaa: bool = False) -> None:
@@ -34,6 +40,16 @@ def make_fast(model: mujoco.MjModel, shadows: bool = False, msaa: bool = False) 
         model.light_castshadow[:] = 0
     if not msaa:
         model.vis.quality.offsamples = 0
+
+
+def set_tessellation(model: mujoco.MjModel, tessellation: str) -> None:
+    """Coarsen MuJoCo's tessellation of primitives (must precede contexts)."""
+    if tessellation not in TESSELLATIONS:
+        raise ValueError(f"tessellation must be one of {tuple(TESSELLATIONS)}, "
+                         f"got {tessellation!r}")
+    if TESSELLATIONS[tessellation] is not None:
+        q = model.vis.quality
+        q.numquads, q.numslices, q.numstacks = TESSELLATIONS[tessellation]
 
 
 def use_lowpoly_robot(model: mujoco.MjModel) -> None:
@@ -69,9 +85,11 @@ class SceneRenderer:
     """Renders named cameras of one MuJoCo model/data pair to upright uint8 images."""
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, height: int, width: int,
-                 robot_mesh: str = "lowpoly", reflections: bool = False, cull: bool = True):
+                 robot_mesh: str = "lowpoly", reflections: bool = False, cull: bool = True,
+                 tessellation: str = "coarse"):
         if robot_mesh not in ROBOT_MESHES:
             raise ValueError(f"robot_mesh must be one of {ROBOT_MESHES}, got {robot_mesh!r}")
+        set_tessellation(model, tessellation)
         make_fast(model)
         if robot_mesh == "lowpoly":
             use_lowpoly_robot(model)

@@ -24,6 +24,7 @@ from accelerate import Accelerator
 from accelerate.utils import set_seed
 from tqdm import tqdm
 
+from flowvla_bench.data.layout import render_settings
 from flowvla_bench.models.baselines import dataset as D
 from flowvla_bench.models.baselines.checkpoint import (
     CheckpointError,
@@ -146,7 +147,8 @@ def _train(args: BaselineTrainArgs) -> Path:
     meta = {"kind": cfg.kind, "instructions": samples.instructions,
             "action_stats": norms[0].to_dict(), "proprio_stats": norms[1].to_dict(),
             "data": [str(f) for f in files], "data_hash": D.data_hash(files),
-            "data_fraction": args.data_fraction, "episodes": samples.episodes,
+            "render": render_settings(files), "data_fraction": args.data_fraction,
+            "episodes": samples.episodes,
             "samples": len(samples), "val_samples": len(val) if val else 0,
             "seed": args.seed, "config_name": args.config, "params": parameter_count(net),
             "args": {k: str(v) for k, v in asdict(args).items()}, **provenance()}

@@ -26,6 +26,7 @@ from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 from transformers import get_cosine_with_min_lr_schedule_with_warmup
 
+from flowvla_bench.data.layout import render_settings
 from flowvla_bench.harness.agent import checkpoint_hash
 from flowvla_bench.models.flowvla import dataset as D
 from flowvla_bench.models.flowvla.config import STAGES, FlowVLAConfig
@@ -192,8 +193,9 @@ def _train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None) -> Pa
     meta = {"stage": args.stage, "vq": str(Path(args.vq).resolve()),
             "vq_hash": checkpoint_hash(Path(args.vq)), "fast": str(Path(args.fast).resolve()),
             "fast_hash": checkpoint_hash(Path(args.fast)), "data": [str(f) for f in files],
-            "data_hash": D.data_hash(files), "data_fraction": args.data_fraction,
-            "episodes": len(episodes), "samples": len(samples), "seed": args.seed,
+            "data_hash": D.data_hash(files), "render": render_settings(files),
+            "data_fraction": args.data_fraction, "episodes": len(episodes),
+            "samples": len(samples), "seed": args.seed,
             "val_episodes": len(val_episodes), "val_samples": len(val_samples),
             "config_name": args.config, "params": n_params(model),
             "proprio_q01": prange[0].tolist(), "proprio_q99": prange[1].tolist(),
