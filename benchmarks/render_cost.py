@@ -4,8 +4,9 @@
 1. Cost: for each camera of our LIBERO-style env (low-poly robot, culling on), at several
    image sizes, the CPU time of one render with MuJoCo's own tessellation (``full``) and
    with ours (``coarse``, the default), each in a fresh process (one ``SceneRenderer`` per
-   model). llvmpipe transforms every vertex on the CPU, so the vertex count, not the
-   pixels or the number of draw calls, sets the price.
+   model). llvmpipe transforms every vertex on the CPU: below 256² the vertex count sets
+   more of the price than the pixels do (a prototype with a third of the draw calls, each
+   body's primitives merged into one mesh, was no faster).
 2. Parts: at one size, the same render with one part of the scene hidden at a time (the
    robot, the room, the table, the task's objects, everything): what each part costs.
 3. Fidelity: one process steps a coarse and a full env with the same scripted-expert
