@@ -3,9 +3,9 @@
 Stock robosuite ``Lift`` (Panda, OSC_POSE, 20 Hz, ``hard_reset=False``) with two 128x128
 cameras against our LIBERO-style env with both cameras rendered every step: the default
 (low-poly robot, coarse tessellation), MuJoCo's own tessellation, and the full robot
-meshes (with MuJoCo's tessellation, the render path of before); then physics alone: ours, ours through
-robosuite's own controller and observable path, stock ``Lift``, and raw ``mujoco.mj_step``
-on our model (25 substeps per step: the limit). Each case runs in a fresh process
+meshes (with MuJoCo's tessellation, the render path of before); then physics alone: ours,
+ours through robosuite's own controller and observable path, stock ``Lift``, and raw
+``mujoco.mj_step`` on our model (25 substeps per step: the limit). Each case runs in a fresh process
 (robosuite's EGL context and ``mujoco.Renderer``'s do not mix), ``--rounds`` times
 interleaved; the best round counts (contention only ever slows a round down).
 
