@@ -36,6 +36,7 @@ from flowvla_bench.data.layout import (
     IMAGE_CONVENTION,
     IMAGE_OBS,
     KEYFRAME_INDEX,
+    RENDER_DEFAULTS,
     DatasetError,
     dataset_attrs,
     demo_names,
@@ -309,7 +310,7 @@ def _merged_entries(path: Path) -> tuple[dict[int, str], dict[int, str], dict[st
 def _check_recording(config: CollectConfig, where: Path, recorded: dict[str, Any]) -> None:
     want = config.recording()
     # a key older collections did not record had its default value then
-    defaults = {"action_noise": 0.0, "tessellation": "full"}
+    defaults = {"action_noise": 0.0, "tessellation": RENDER_DEFAULTS["tessellation"]}
     diff = {k: (recorded.get(k, defaults.get(k)), v) for k, v in want.items()
             if recorded.get(k, defaults.get(k)) != v}
     if diff:

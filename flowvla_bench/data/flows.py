@@ -25,6 +25,7 @@ from flowvla_bench.data.flowmap import FlowMapConfig, flow_to_rgb
 from flowvla_bench.data.layout import (
     IMAGE_OBS,
     KEYFRAME_INDEX,
+    RENDER_DEFAULTS,
     DatasetError,
     dataset_attrs,
     demo_names,
@@ -136,11 +137,9 @@ class ExactFlow:
         suite = get_suite(args["suite"])
         self.scene = BDDLScene(load_bddl(suite.task_files[args["task_index"]]))
         size = args["env_kwargs"]["camera_heights"]
-        # datasets from before a setting was recorded were rendered with its value then
-        kwargs = args["env_kwargs"]
+        render = {k: args["env_kwargs"].get(k, v) for k, v in RENDER_DEFAULTS.items()}
         self.renderer = SceneRenderer(self.scene.mj_model, self.scene.mj_data, size, size,
-                                      kwargs.get("robot_mesh", "lowpoly"),
-                                      tessellation=kwargs.get("tessellation", "full"))
+                                      **render)
 
     def frames(self, state: np.ndarray) -> dict[str, Any]:
         from flowvla_bench.sim.flow import capture

@@ -20,7 +20,7 @@ from flowvla_bench.sim.init_states import (
     load_init_states,
     save_init_states,
 )
-from flowvla_bench.sim.rendering import TESSELLATIONS, SceneRenderer
+from flowvla_bench.sim.rendering import SceneRenderer, check_tessellation
 from flowvla_bench.sim.scene import CAMERAS, BDDLScene
 
 logger = logging.getLogger(__name__)
@@ -61,9 +61,7 @@ class TaskSuiteEnv(gym.Env):
                  camera_size: int = 128, obs_mode: str = "rgb", robot_mesh: str = "lowpoly",
                  render_mode: str | None = None, variant: str | dict | None = None,
                  tessellation: str = "coarse"):
-        if tessellation not in TESSELLATIONS:
-            raise ValueError(f"tessellation must be one of {tuple(TESSELLATIONS)}, "
-                             f"got {tessellation!r}")
+        check_tessellation(tessellation)  # now: the renderer is only made on first use
         if obs_mode not in ("rgb", "proprio"):
             raise ValueError(f"obs_mode must be 'rgb' or 'proprio', got {obs_mode!r}")
         if render_mode not in (None, "rgb_array"):

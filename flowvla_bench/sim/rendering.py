@@ -42,11 +42,15 @@ def make_fast(model: mujoco.MjModel, shadows: bool = False, msaa: bool = False) 
         model.vis.quality.offsamples = 0
 
 
-def set_tessellation(model: mujoco.MjModel, tessellation: str) -> None:
-    """Coarsen MuJoCo's tessellation of primitives (must precede contexts)."""
+def check_tessellation(tessellation: str) -> None:
     if tessellation not in TESSELLATIONS:
         raise ValueError(f"tessellation must be one of {tuple(TESSELLATIONS)}, "
                          f"got {tessellation!r}")
+
+
+def set_tessellation(model: mujoco.MjModel, tessellation: str) -> None:
+    """Coarsen MuJoCo's tessellation of primitives (must precede contexts)."""
+    check_tessellation(tessellation)
     if TESSELLATIONS[tessellation] is not None:
         q = model.vis.quality
         q.numquads, q.numslices, q.numstacks = TESSELLATIONS[tessellation]
