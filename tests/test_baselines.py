@@ -17,6 +17,7 @@ import pytest
 import torch
 
 from flowvla_bench.cli import main
+from flowvla_bench.data.layout import demo_files
 from flowvla_bench.envs.shaped_reward import RewardWeights, ShapedReward
 from flowvla_bench.harness.agent import checkpoint_hash, load_spec
 from flowvla_bench.models.baselines import dataset as D
@@ -78,7 +79,7 @@ def trained(suite, tmp_path_factory) -> dict[str, Path]:
 
 
 def test_sample_chunks_come_from_the_keyframes_and_pad_with_the_last_action(suite):
-    files = D.data_files(suite)
+    files = demo_files(suite)
     samples = D.load_samples(files, image_size=32, chunk=16, require=10)
     # 2 tasks x 3 demos x 5 keyframes (the last keyframe at step 40 still has 10 steps)
     assert len(samples) == 30 and samples.instructions == INSTRUCTIONS
@@ -98,7 +99,7 @@ def test_sample_chunks_come_from_the_keyframes_and_pad_with_the_last_action(suit
 def test_tiny_training_lowers_the_loss(agent, language, suite, tmp_path):
     args = tiny(agent, suite, tmp_path / "run", language=language)
     cfg = T.make_config(args)
-    samples = D.load_samples(D.data_files(suite), cfg.image_size, cfg.chunk, cfg.execute)
+    samples = D.load_samples(demo_files(suite), cfg.image_size, cfg.chunk, cfg.execute)
     norms = (D.Normaliser.fit(samples.actions), D.Normaliser.fit(samples.proprio))
     before = T.evaluation_loss(T.initial_network(cfg, samples.instructions, 0), samples, norms)
     net, data, meta = load_checkpoint(T.train(args))

@@ -7,7 +7,13 @@ import numpy as np
 import pytest
 
 from flowvla_bench.data.flows import FlowConfig, add_flow
-from flowvla_bench.data.layout import DatasetError, open_dataset, read_demo
+from flowvla_bench.data.layout import (
+    DatasetError,
+    dataset_suites,
+    demo_files,
+    open_dataset,
+    read_demo,
+)
 
 
 def _dataset(path, with_states=True):
@@ -59,3 +65,19 @@ def test_raft_needs_a_weights_file():
         FlowConfig(method="raft")
     with pytest.raises(ValueError, match="valid: exact, dis, farneback, raft"):
         FlowConfig(method="pwc")
+
+
+def test_demo_files_of_several_suites_are_one_sorted_set_and_bad_paths_are_named(tmp_path):
+    one, two = tmp_path / "libero_spatial", tmp_path / "libero_goal"
+    (two / ".parts").mkdir(parents=True)
+    one.mkdir()
+    a, b = _dataset(one / "a_demo.hdf5"), two / "b_demo.hdf5"
+    with h5py.File(b, "w") as f:  # no env_args: the folder names the suite
+        f.create_group("data")
+    _dataset(two / ".parts" / "c_demo.hdf5")  # an unfinished collection: never read
+    assert demo_files([one, two]) == demo_files([two, one, b]) == sorted([a, b])
+    assert dataset_suites(demo_files([one, two])) == ["libero_goal", "libero_spatial"]
+    with pytest.raises(DatasetError, match="nowhere: no such file or folder"):
+        demo_files([one, tmp_path / "nowhere"])
+    with pytest.raises(DatasetError, match=r"no dataset files \(\*_demo.hdf5\) in .*collect"):
+        demo_files(two / ".parts")

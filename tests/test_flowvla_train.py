@@ -153,6 +153,20 @@ def test_each_ablation_trains_with_its_own_loss_terms(synthetic, tmp_path, mode,
     assert {k for k in row if k.startswith("loss_")} == kinds, f"mode {mode}"
 
 
+def test_bf16_autocast_trains_the_same_model_close_to_fp32_and_says_so(synthetic, tmp_path):
+    fp32 = read_log(tmp_path / "fp32") if train(args(synthetic, tmp_path / "fp32", stage=1,
+                                                     steps=20)) else None
+    last = train(args(synthetic, tmp_path / "bf16", stage=1, steps=20, precision="bf16"))
+    bf16 = read_log(tmp_path / "bf16")
+    assert json.loads((last / "meta.json").read_text())["precision"] == "bf16"
+    first, final = mean_loss(bf16, "loss", True), mean_loss(bf16, "loss", False)
+    assert final < 0.8 * first, f"bf16 loss did not fall: {first:.3f} -> {final:.3f}"
+    # the same seed and batches: bf16 rounding moves the losses a little, never far
+    np.testing.assert_allclose([r["loss"] for r in bf16], [r["loss"] for r in fp32], rtol=0.05)
+    with pytest.raises(ValueError, match="precision must be one of .*fp32.*bf16.*'fp16'"):
+        train(args(synthetic, tmp_path / "bad", stage=1, steps=1, precision="fp16"))
+
+
 class Killed(Exception):
     pass
 

@@ -3,6 +3,7 @@ killed with SIGKILL resumes without recomputing or duplicating a cell."""
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -151,7 +152,9 @@ def test_ablation_sweep_killed_mid_way_resumes_without_recomputing_or_duplicatin
     proc.wait()
     second = results / f"ablation-sweep_flowvla-no-cot_{SUITE}.jsonl"
     assert not second.exists() or not read_records(second).records, "killed too late"
-    full = out / "train" / SUITE / "tiny" / "full" / "frac1" / "seed0"
+    # filed under the suite the demos hold: the synthetic ones say none, so their folder's name
+    full = out / "train" / synthetic[0].name / "tiny" / "full" / "frac1" / "seed0"
+    assert full.is_dir()
     stamps = {p: p.stat().st_mtime_ns for p in full.rglob("*") if p.is_file()}
     assert not (out / "ablations" / SUITE / "ablations.md").exists(), "killed before the end"
 
@@ -200,3 +203,31 @@ def test_ablation_sweep_of_all_four_modes_publishes_a_leaderboard_that_passes_ch
     assert (board / "ablations.md").read_text() == table and check(board) == []
     results = out / "ablations" / SUITE / "results"
     assert sum(len(read_records(f).records) for f in results.glob("*.jsonl")) == 4
+
+
+def test_joint_sweep_trains_one_checkpoint_on_every_suite_and_gives_it_joint_rows(
+        synthetic, tmp_path):  # noqa: F811
+    data, vq, fast = synthetic
+    suites = ("libero_spatial", "libero_object")
+    for s in suites:  # the same demos, filed as two suites (the folder names the suite)
+        shutil.copytree(data, tmp_path / "data" / s, ignore=shutil.ignore_patterns(".*"))
+    out, board = tmp_path / "sweeps", tmp_path / "leaderboards"
+    cmd = [sys.executable, str(REPO / "scripts" / "joint_sweep.py"), "--suites", *suites,
+           "--config", "tiny", "--seeds", "0", "--modes", "full", "--stage1-steps", "2",
+           "--stage2-steps", "2", "--save-every", "1", "--tasks", "0", "--trials", "1",
+           "--max-steps", "10", "--threads", "1", "--vq", str(vq), "--fast", str(fast),
+           "--data", *(str(tmp_path / "data" / s) for s in reversed(suites)),
+           "--out", str(out), "--publish", str(board)]
+    run_sweep(cmd)
+    trained = [p.name for p in (out / "train").iterdir()]
+    assert trained == ["libero_object+libero_spatial"], "one training run for both suites"
+    records = {s: read_records(out / "joint" / "results" / f"joint_flowvla_{s}.jsonl").records
+               for s in suites}
+    for s, recs in records.items():
+        assert len(recs) == 1 and recs[0]["suite"] == s and recs[0]["sweep"] == "joint"
+        assert recs[0]["train_suites"] == ["libero_object", "libero_spatial"]
+    assert len({r["checkpoint_hash"] for recs in records.values() for r in recs}) == 1
+    table = (board / "libero.md").read_text()
+    row = next(line for line in table.splitlines() if line.startswith("| flowvla (joint) |"))
+    assert row.count("% [") == 2 and "| not run |" in row, row  # Goal and Long not run
+    assert "flowvla-no-cot" not in table and check(board) == []

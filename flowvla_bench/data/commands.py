@@ -31,21 +31,12 @@ def cmd_collect(args) -> None:
               + (f"; rejected init states: {rejected}" if rejected else ""))
 
 
-def _files(paths: list[str]) -> list[Path]:
-    files: list[Path] = []
-    for p in map(Path, paths):
-        files += sorted(p.rglob("*_demo.hdf5")) if p.is_dir() else [p]
-    files = [f for f in files if ".parts" not in f.parts]
-    if not files:
-        raise ValueError(f"no dataset files (*_demo.hdf5) in {', '.join(paths)}")
-    return files
-
-
 def cmd_flow(args) -> None:
     from flowvla_bench.data.flowmap import FlowMapConfig
     from flowvla_bench.data.flows import FlowConfig, add_flow, compare
+    from flowvla_bench.data.layout import demo_files
 
-    files = _files(args.paths)
+    files = demo_files(args.paths)
     if args.compare:
         methods = tuple(args.compare_methods.split(","))
         if args.raft_weights and "raft" not in methods:

@@ -137,6 +137,37 @@ def read_demo(f: h5py.File, name: str) -> dict[str, Any]:
 
 
 # how a dataset's frames were rendered, with the values of the days before each was recorded
+def demo_files(paths: str | Path | list[str | Path]) -> list[Path]:
+    """The ``*_demo.hdf5`` files named, or found under the folders named (one suite's folder,
+    or several suites' for joint training), sorted, so that the order of ``paths`` does not
+    change what is trained on or its hash."""
+    paths = [paths] if isinstance(paths, (str, Path)) else list(paths)
+    files: set[Path] = set()
+    for p in map(Path, paths):
+        if p.is_dir():
+            files.update(f for f in p.rglob("*_demo.hdf5") if ".parts" not in f.parts)
+        elif p.is_file():
+            files.add(p)
+        else:
+            raise DatasetError(f"{p}: no such file or folder")
+    if not files:
+        raise DatasetError(f"no dataset files (*_demo.hdf5) in {', '.join(map(str, paths))}: "
+                           "collect them with flowvla-bench collect --suite ... --out data/ "
+                           "and add flow with flowvla-bench flow data/<suite>")
+    return sorted(files)
+
+
+def dataset_suites(files) -> list[str]:
+    """The suites whose demos ``files`` hold, sorted: each file's ``env_args`` says, or else
+    its folder's name (``data/<suite>/``)."""
+    suites = set()
+    for path in files:
+        with h5py.File(path, "r") as f:
+            attrs = dataset_attrs(f)
+        suites.add(attrs.get("env_args", {}).get("suite") or Path(path).parent.name)
+    return sorted(suites)
+
+
 RENDER_DEFAULTS = {"robot_mesh": "lowpoly", "tessellation": "full"}
 
 

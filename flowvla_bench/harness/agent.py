@@ -183,11 +183,15 @@ def _checkpoint_meta(path: Path | None) -> dict[str, Any]:
     return meta if isinstance(meta, dict) else {}
 
 
-def checkpoint_provenance(path: Path | None) -> dict[str, str]:
-    """What a checkpoint says it was trained on: ``data_hash`` and ``train_git_sha``."""
+def checkpoint_provenance(path: Path | None) -> dict[str, Any]:
+    """What a checkpoint says it was trained on: ``data_hash``, ``train_git_sha`` and
+    ``train_suites`` (the suites of its demos; several for joint training)."""
     meta = _checkpoint_meta(path)
     out = {"data_hash": meta.get("data_hash"), "train_git_sha": meta.get("git_sha")}
-    return {k: str(v) for k, v in out.items() if v}
+    out = {k: str(v) for k, v in out.items() if v}
+    if meta.get("suites"):
+        out["train_suites"] = list(meta["suites"])
+    return out
 
 
 def checkpoint_render(path: Path | None) -> dict[str, str]:

@@ -37,6 +37,7 @@ from flowvla_bench.harness.tables import (
 )
 
 NOT_RUN = "not run"
+JOINT = "(joint)"
 LIBERO_SUITES = {"libero_spatial": "Spatial", "libero_object": "Object",
                  "libero_goal": "Goal", "libero_long": "Long"}
 # Agent spec names of the paper's ablations (Q4), in table order.
@@ -148,7 +149,9 @@ def libero_md(df: pd.DataFrame, records: list[dict]) -> str:
             ["agent", "task", "success"], trows) + _few_note({k: task_cells[k] for k in keys})
     intro = ("LIBERO-style suites (paper Q1): trial i starts from fixed initial state i, "
              "then 10 no-op steps, then the suite's step limit. Avg is the mean of the four "
-             "suite success rates. " + CELL_NOTE)
+             f"suite success rates. An agent marked {JOINT} is one checkpoint trained on the "
+             "demos of all four suites together (as UniVLA and the paper train); the others "
+             "are trained on each suite's demos alone. " + CELL_NOTE)
     return _page("LIBERO", intro, body, records)
 
 
@@ -283,13 +286,21 @@ def load_results(root: Path) -> tuple[list[dict], list[str]]:
     return records, problems
 
 
+def row_agent(record: dict[str, Any]) -> str:
+    """The row a record goes in: its agent, marked ``(joint)`` when the checkpoint was trained
+    on the demos of several suites at once (as the paper's LIBERO models are)."""
+    joint = len(record.get("train_suites") or []) > 1
+    return f"{record['agent']} {JOINT}" if joint else record["agent"]
+
+
 def _selected(records: list[dict], keep: Callable[[dict], bool]) -> list[dict]:
     return [r for r in records if keep(r)]
 
 
 def render(records: list[dict]) -> dict[str, str]:
     """File name -> content, for every generated file."""
-    episodes = [r for r in records if r.get("kind", "episode") == "episode"]
+    episodes = [{**r, "agent": row_agent(r)} for r in records
+                if r.get("kind", "episode") == "episode"]
     wm_records = [r for r in records if r.get("kind") == "world_model"]
     df = records_frame(episodes) if episodes else pd.DataFrame(
         columns=["agent", "suite", "task", "variant", "factor", "train_seed", "success"])

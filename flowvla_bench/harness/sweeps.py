@@ -15,10 +15,11 @@ Each stage folder holds ``spec.json``, what its training depends on; a rerun who
 differ there is refused, never mixed in. Tables, CSV and plots are regenerated from all
 records at the end of every run.
 
-Layout under ``--out`` (stage 1 is shared by both sweeps when they share ``--out``)::
+Layout under ``--out`` (stage 1 is shared by both sweeps when they share ``--out``;
+``<suites>`` is the suites of the training demos, joined by ``+``)::
 
-    train/<suite>/<config>/<mode>/frac<F>/seed<S>/stage1-<steps>[-wrist]/
-    train/<suite>/<config>/<mode>/frac<F>/seed<S>/stage2-<steps>[-every<N>][-wrist][-proprio]/
+    train/<suites>/<config>/<mode>/frac<F>/seed<S>/stage1-<steps>[-wrist][-bf16]/
+    train/<suites>/<config>/<mode>/frac<F>/seed<S>/stage2-<steps>[-every<N>][-wrist][-proprio][-bf16]/
     ablations/<suite>/results/*.jsonl, ablations.md, episodes.csv
     convergence/<suite>/results/*.jsonl, convergence.csv, convergence.png, convergence.md
 """
@@ -47,9 +48,9 @@ logger = logging.getLogger(__name__)
 class Budget:
     """Everything a sweep's cells share: data, tokenizers, training and evaluation budget."""
 
-    suite: str
+    suite: str  # the suite evaluated
     config: str = "mini"
-    data: Path | None = None  # None: data/<suite>
+    data: Path | list[Path] | None = None  # demo folder(s) trained on (None: data/<suite>)
     vq: Path = Path("ckpt/vq-mini")
     fast: Path | None = None  # None: ckpt/fast-<suite>
     stage1_steps: int | None = None  # None: the named config's
@@ -63,10 +64,19 @@ class Budget:
     max_steps: int | None = None  # episode step limit override (tests only; recorded)
     proprio: bool = False  # stage 2 also reads binned proprio tokens (see docs/flowvla.md)
     wrist: bool = False  # every observation also has the eye-in-hand image
+    precision: str = "fp32"  # "bf16": training autocasts matmuls to bfloat16
 
     @property
-    def data_dir(self) -> Path:
-        return Path(self.data or f"data/{self.suite}")
+    def data_dirs(self) -> list[Path]:
+        data = self.data or f"data/{self.suite}"
+        return [Path(data)] if isinstance(data, (str, Path)) else [Path(d) for d in data]
+
+    @cached_property
+    def trained_on(self) -> str:
+        """The suites of the training demos, joined by ``+`` (several: joint training)."""
+        from flowvla_bench.data.layout import dataset_suites, demo_files
+
+        return "+".join(dataset_suites(demo_files(self.data_dirs)))
 
     @property
     def fast_dir(self) -> Path:
@@ -91,7 +101,7 @@ class Budget:
     def check(self) -> None:
         from flowvla_bench.envs.suites import INIT_STATES_PER_TASK, get_suite
 
-        for flag, path in (("--data", self.data_dir), ("--vq", self.vq),
+        for flag, path in (*(("--data", d) for d in self.data_dirs), ("--vq", self.vq),
                            ("--fast", self.fast_dir)):
             if not Path(path).exists():
                 raise ValueError(f"{flag} {path} does not exist")
@@ -103,10 +113,11 @@ class Budget:
     @cached_property
     def hashes(self) -> dict[str, str]:
         """Data, VQ and FAST hashes (computed once per sweep process)."""
+        from flowvla_bench.data.layout import demo_files
         from flowvla_bench.harness.agent import checkpoint_hash
-        from flowvla_bench.models.flowvla.dataset import data_files, data_hash
+        from flowvla_bench.models.flowvla.dataset import data_hash
 
-        return {"data_hash": data_hash(data_files(self.data_dir)),
+        return {"data_hash": data_hash(demo_files(self.data_dirs)),
                 "vq_hash": checkpoint_hash(Path(self.vq)),
                 "fast_hash": checkpoint_hash(self.fast_dir)}
 
@@ -115,9 +126,10 @@ class Budget:
         tasks = "all tasks" if self.tasks is None else f"tasks {self.tasks}"
         limit = f", step limit {self.max_steps}" if self.max_steps else ""
         inputs = "".join(f", {name}" for name in self.inputs)
+        precision = f", {self.precision} training" if self.precision != "fp32" else ""
         return (f"config {self.config}, stage 1 {self.steps(1)} steps, stage 2 "
-                f"{self.steps(2)} steps{inputs}, trials per task {self.trials} on "
-                f"{tasks}{limit}")
+                f"{self.steps(2)} steps{inputs}{precision}, trials per task {self.trials} "
+                f"on {tasks}{limit}")
 
     @property
     def inputs(self) -> list[str]:
@@ -125,10 +137,14 @@ class Budget:
         return [name for name in ("wrist", "proprio") if getattr(self, name)]
 
 
-def add_budget_args(p: argparse.ArgumentParser, default_out: str = "runs/sweeps") -> None:
-    p.add_argument("--suite", required=True)
+def add_budget_args(p: argparse.ArgumentParser, default_out: str = "runs/sweeps",
+                    suite: bool = True) -> None:
+    """The budget's flags; ``suite=False`` leaves ``--suite`` to the script (several)."""
+    if suite:
+        p.add_argument("--suite", required=True)
     p.add_argument("--config", default="mini", help="FlowVLA size: tiny, mini, base")
-    p.add_argument("--data", help="HDF5 demo folder with flow (default data/<suite>)")
+    p.add_argument("--data", nargs="+", help="HDF5 demo folders with flow, several for joint "
+                   "training (default data/<suite>)")
     p.add_argument("--vq", default="ckpt/vq-mini", help="VQ tokenizer directory")
     p.add_argument("--fast", help="FAST tokenizer directory (default ckpt/fast-<suite>)")
     p.add_argument("--stage1-steps", type=int, help="default: the config's steps")
@@ -145,17 +161,20 @@ def add_budget_args(p: argparse.ArgumentParser, default_out: str = "runs/sweeps"
                    help="stage 2 also reads binned proprio tokens")
     p.add_argument("--wrist", action="store_true",
                    help="every observation also has the eye-in-hand image")
+    p.add_argument("--precision", choices=["fp32", "bf16"], default="fp32",
+                   help="bf16: training autocasts matmuls to bfloat16")
     p.add_argument("--max-steps", type=int, help=argparse.SUPPRESS)  # tests: step limit
     p.add_argument("--out", default=default_out, help="sweep root folder")
 
 
 def budget_from_args(ns: argparse.Namespace) -> Budget:
-    budget = Budget(suite=ns.suite, config=ns.config, data=ns.data and Path(ns.data),
+    budget = Budget(suite=ns.suite, config=ns.config, data=ns.data and [Path(d) for d in ns.data],
                     vq=Path(ns.vq), fast=ns.fast and Path(ns.fast),
                     stage1_steps=ns.stage1_steps, stage2_steps=ns.stage2_steps,
                     batch_size=ns.batch_size, save_every=ns.save_every, trials=ns.trials,
                     tasks=ns.tasks, workers=ns.workers, threads=ns.threads,
-                    max_steps=ns.max_steps, proprio=ns.proprio, wrist=ns.wrist)
+                    max_steps=ns.max_steps, proprio=ns.proprio, wrist=ns.wrist,
+                    precision=ns.precision)
     budget.check()
     return budget
 
@@ -182,7 +201,7 @@ class Cell:
         return f"{self.mode}/frac{self.fraction:g}/seed{self.seed}"
 
     def folder(self, root: Path, budget: Budget) -> Path:
-        return Path(root) / "train" / budget.suite / budget.config / self.name
+        return Path(root) / "train" / budget.trained_on / budget.config / self.name
 
 
 def trained_step(out: Path) -> int:
@@ -221,13 +240,15 @@ def train_stage(budget: Budget, cell: Cell, stage: int, out: Path, init: Path | 
     from flowvla_bench.models.flowvla.train import TrainArgs, train
 
     steps = budget.steps(stage)
-    spec = {"stage": stage, "suite": budget.suite, "config": budget.config, "mode": cell.mode,
+    spec = {"stage": stage, "suite": budget.trained_on, "config": budget.config, "mode": cell.mode,
             "seed": cell.seed, "data_fraction": cell.fraction, "steps": steps,
             "batch_size": budget.batch_size, "eval_every": eval_every, **budget.hashes,
             "init_hash": checkpoint_hash(init) if init else None}
     # only what is on: folders trained before these options existed still match
     inputs = [name for name in budget.inputs if stage == 2 or name == "wrist"]
     spec.update({name: True for name in inputs})
+    if budget.precision != "fp32":
+        spec["precision"] = budget.precision
     _claim(out, spec)
     done = trained_step(out)
     if done == steps:
@@ -237,22 +258,23 @@ def train_stage(budget: Budget, cell: Cell, stage: int, out: Path, init: Path | 
         raise ValueError(f"{out}/last is at step {done}, past the {steps} steps asked for")
     logger.info("%s stage %d: training %s (from step %d of %d)", cell.name, stage, out,
                 done, steps)
-    return train(TrainArgs(stage=stage, data=budget.data_dir, vq=Path(budget.vq),
+    return train(TrainArgs(stage=stage, data=budget.data_dirs, vq=Path(budget.vq),
                            fast=budget.fast_dir, out=out, config=budget.config,
                            mode=cell.mode, seed=cell.seed, data_fraction=cell.fraction,
                            init=init, steps=steps, batch_size=budget.batch_size,
                            save_every=budget.save_every, eval_every=eval_every,
                            threads=budget.threads, wrist=budget.wrist,
-                           proprio=budget.proprio and stage == 2))
+                           proprio=budget.proprio and stage == 2, precision=budget.precision))
 
 
 def train_cell(budget: Budget, cell: Cell, root: Path, eval_every: int = 0) -> Path:
     """Stage 1, then stage 2 from it; returns the stage-2 folder."""
     base = cell.folder(root, budget)
     wrist = "-wrist" if budget.wrist else ""
-    stage1 = train_stage(budget, cell, 1, base / f"stage1-{budget.steps(1)}{wrist}")
+    precision = f"-{budget.precision}" if budget.precision != "fp32" else ""
+    stage1 = train_stage(budget, cell, 1, base / f"stage1-{budget.steps(1)}{wrist}{precision}")
     name = (f"stage2-{budget.steps(2)}" + (f"-every{eval_every}" if eval_every else "")
-            + "".join(f"-{name}" for name in budget.inputs))
+            + "".join(f"-{name}" for name in budget.inputs) + precision)
     train_stage(budget, cell, 2, base / name, init=stage1, eval_every=eval_every)
     return base / name
 

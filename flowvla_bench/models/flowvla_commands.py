@@ -50,14 +50,14 @@ def cmd_train(args) -> None:
                                    ("keyframes_per_sample", args.keyframes),
                                    ("history", args.history), ("lr", args.lr))
                  if v is not None}
-    targs = TrainArgs(stage=args.stage, data=Path(args.data or f"data/{args.suite}"),
+    targs = TrainArgs(stage=args.stage, data=[Path(d) for d in args.data or [f"data/{args.suite}"]],
                       vq=Path(args.vq), fast=Path(args.fast or f"ckpt/fast-{args.suite}"),
                       out=out, config=args.config, mode=args.mode, seed=args.seed,
                       data_fraction=args.data_fraction, init=Path(init) if init else None,
                       steps=args.steps, batch_size=args.batch_size, save_every=args.save_every,
                       eval_every=args.eval_every, holdout_every=args.holdout_every,
                       val_every=args.val_every, wrist=args.wrist, proprio=args.proprio,
-                      threads=args.threads, overrides=overrides)
+                      threads=args.threads, precision=args.precision, overrides=overrides)
     for name in ("vq", "fast"):
         if not getattr(targs, name).exists():
             raise ValueError(f"--{name} {getattr(targs, name)} does not exist (train it with "
@@ -73,9 +73,9 @@ def cmd_train(args) -> None:
 
 
 def _demo_files(data: str, task: str | None) -> list[Path]:
-    from flowvla_bench.models.flowvla.dataset import data_files
+    from flowvla_bench.data.layout import demo_files
 
-    files = data_files(data)
+    files = demo_files(data)
     if task is None:
         return files
     if task.isdigit() and int(task) < len(files):
@@ -118,9 +118,10 @@ def cmd_imagine(args) -> None:
 
 
 def cmd_eval_world_model(args) -> None:
+    from flowvla_bench.data.layout import demo_files
     from flowvla_bench.harness.agent import checkpoint_hash
     from flowvla_bench.harness.results import RecordWriter, read_records
-    from flowvla_bench.models.flowvla.dataset import data_files, data_hash
+    from flowvla_bench.models.flowvla.dataset import data_hash
     from flowvla_bench.models.flowvla.world_model import (
         METRICS,
         Imaginer,
@@ -140,7 +141,7 @@ def cmd_eval_world_model(args) -> None:
         if name in imaginers:
             raise ValueError(f"two checkpoints of mode {im.cfg.mode!r}: compare one per mode")
         imaginers[name] = im
-    files = data_files(args.data)
+    files = demo_files(args.data)
     trained_on = {Path(p).resolve() for im in imaginers.values() for p in im.meta["data"]}
     overlap = [f for f in files if f.resolve() in trained_on]
     if overlap:
@@ -195,7 +196,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data-fraction", type=float, default=1.0,
                    help="the first ceil(F * n) demos of every task")
     p.add_argument("--out", help="run folder (default runs/flowvla/<suite>/<mode>/stage<N>)")
-    p.add_argument("--data", help="HDF5 folder (default data/<suite>)")
+    p.add_argument("--data", nargs="+", help="HDF5 folders, several for joint training "
+                   "(default data/<suite>)")
     p.add_argument("--vq", default="ckpt/vq-mini", help="VQ tokenizer directory")
     p.add_argument("--fast", help="FAST tokenizer directory (default ckpt/fast-<suite>)")
     p.add_argument("--init", help="stage 2: the stage-1 checkpoint (default: the same mode's "
@@ -219,6 +221,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--eval-workers", type=int, default=1)
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (on a busy 2-core box 1 is much faster than 2)")
+    p.add_argument("--precision", choices=["fp32", "bf16"], default="fp32",
+                   help="bf16: autocast matmuls to bfloat16 (weights, optimiser and loss "
+                   "stay fp32)")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("imagine", help="world-model rollout of a stage-1 checkpoint next to "

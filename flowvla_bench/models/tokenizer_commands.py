@@ -23,8 +23,9 @@ def _threads(n: int | None) -> None:
 
 
 def cmd_train_vq(args) -> None:
+    from flowvla_bench.data.layout import demo_files
     from flowvla_bench.models.vq import get_config
-    from flowvla_bench.models.vq_train import TrainConfig, dataset_files, load_images, train_vq
+    from flowvla_bench.models.vq_train import TrainConfig, load_images, train_vq
 
     _threads(args.threads)
     config = get_config(args.config)
@@ -35,7 +36,7 @@ def cmd_train_vq(args) -> None:
     cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr,
                       eval_every=args.eval_every, seed=args.seed,
                       flow_fraction=args.flow_fraction, holdout_every=args.holdout_every)
-    files = dataset_files(args.data)
+    files = demo_files(args.data)
     train = load_images(files, config.image_size, "train", cfg.holdout_every)
     held = load_images(files, config.image_size, "eval", cfg.holdout_every)
     print(f"train-vq {config.name}: {len(train.frames)} frames + {len(train.flow_maps)} flow "
@@ -48,17 +49,13 @@ def cmd_train_vq(args) -> None:
 
 
 def cmd_eval_vq(args) -> None:
+    from flowvla_bench.data.layout import demo_files
     from flowvla_bench.models.vq import VQTokenizer
-    from flowvla_bench.models.vq_train import (
-        dataset_files,
-        evaluate_vq,
-        load_images,
-        side_by_side,
-    )
+    from flowvla_bench.models.vq_train import evaluate_vq, load_images, side_by_side
 
     _threads(args.threads)
     model = VQTokenizer.load(args.ckpt)
-    files = dataset_files(args.data)
+    files = demo_files(args.data)
     data = load_images(files, model.config.image_size, args.split, args.holdout_every,
                        with_flow=True)
     report = evaluate_vq(model, data)
@@ -95,12 +92,11 @@ def cmd_eval_vq(args) -> None:
 def cmd_fit_fast(args) -> None:
     import numpy as np
 
-    from flowvla_bench.data.layout import demo_names, open_dataset, read
+    from flowvla_bench.data.layout import demo_files, demo_names, open_dataset, read
     from flowvla_bench.models.fast import FASTTokenizer, action_chunks
-    from flowvla_bench.models.vq_train import dataset_files
 
     train, held = [], []
-    for path in dataset_files(args.data):
+    for path in demo_files(args.data):
         with open_dataset(path) as f:
             for i, name in enumerate(demo_names(f)):
                 chunks = action_chunks(read(f, f"data/{name}/actions"), args.chunk, args.stride)

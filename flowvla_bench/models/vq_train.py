@@ -53,21 +53,6 @@ STATE_FILE = "train_state.safetensors"
 STATE_JSON = "train_state.json"
 
 
-def dataset_files(paths: list[str | Path]) -> list[Path]:
-    """``*_demo.hdf5`` files named directly or found under folders."""
-    files: list[Path] = []
-    for p in map(Path, paths):
-        if p.is_dir():
-            files += sorted(f for f in p.rglob("*_demo.hdf5") if ".parts" not in f.parts)
-        elif p.is_file():
-            files.append(p)
-        else:
-            raise ValueError(f"{p}: no such file or folder")
-    if not files:
-        raise ValueError(f"no dataset files (*_demo.hdf5) in {', '.join(map(str, paths))}")
-    return files
-
-
 @dataclass
 class ImageData:
     """Frames and flow maps at one size, plus the exact flow for the EPE round trip."""

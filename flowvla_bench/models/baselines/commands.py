@@ -22,7 +22,8 @@ def cmd_train_baseline(args) -> None:
         overrides["wrist"] = True
     if args.no_proprio:
         overrides["proprio"] = False
-    targs = BaselineTrainArgs(agent=args.agent, data=Path(args.data or f"data/{args.suite}"),
+    data = [Path(d) for d in args.data or [f"data/{args.suite}"]]
+    targs = BaselineTrainArgs(agent=args.agent, data=data,
                               out=out, config=args.config, seed=args.seed,
                               data_fraction=args.data_fraction, steps=args.steps,
                               batch_size=args.batch_size, save_every=args.save_every,
@@ -64,7 +65,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="the first ceil(F * n) demos of every task")
     p.add_argument("--out", help="run folder (default runs/baselines/<agent>/<suite>/"
                                  "<config>/seed<S>); rerun the same command to resume")
-    p.add_argument("--data", help="HDF5 folder (default data/<suite>)")
+    p.add_argument("--data", nargs="+", help="HDF5 folders, several for joint training "
+                   "(default data/<suite>)")
     p.add_argument("--steps", type=int, help="default: the config's")
     p.add_argument("--batch-size", type=int)
     p.add_argument("--lr", type=float)

@@ -26,9 +26,9 @@ import torch
 from tqdm import tqdm
 
 from flowvla_bench.data.layout import DatasetError, demo_names, open_dataset, read
-from flowvla_bench.models.flowvla.dataset import PROPRIO_KEYS, data_files, data_hash
+from flowvla_bench.models.flowvla.dataset import PROPRIO_KEYS, data_hash
 
-__all__ = ["Samples", "Normaliser", "load_samples", "data_files", "data_hash", "resize"]
+__all__ = ["Samples", "Normaliser", "load_samples", "data_hash", "resize"]
 
 
 def resize(images: np.ndarray, size: int) -> np.ndarray:

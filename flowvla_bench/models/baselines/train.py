@@ -24,7 +24,7 @@ from accelerate import Accelerator
 from accelerate.utils import set_seed
 from tqdm import tqdm
 
-from flowvla_bench.data.layout import render_settings
+from flowvla_bench.data.layout import dataset_suites, demo_files, render_settings
 from flowvla_bench.models.baselines import dataset as D
 from flowvla_bench.models.baselines.checkpoint import (
     CheckpointError,
@@ -56,7 +56,7 @@ ARCHITECTURE = ("kind", "image_size", "wrist", "proprio", "width", "norm", "lang
 @dataclass
 class BaselineTrainArgs:
     agent: str  # "bc" or "diffusion"
-    data: Path  # a suite folder of HDF5 demos, or one file
+    data: Path | list[Path]  # HDF5 demos: files, or suite folders (several: joint)
     out: Path
     config: str = "mini"
     seed: int = 0
@@ -136,7 +136,7 @@ def _train(args: BaselineTrainArgs) -> Path:
         torch.set_num_threads(args.threads)
     acc = Accelerator()
     set_seed(args.seed)
-    files = D.data_files(args.data)
+    files = demo_files(args.data)
     load = dict(image_size=cfg.image_size, chunk=cfg.chunk, require=cfg.execute,
                 wrist=cfg.wrist, data_fraction=args.data_fraction,
                 holdout_every=args.holdout_every)
@@ -147,7 +147,8 @@ def _train(args: BaselineTrainArgs) -> Path:
     meta = {"kind": cfg.kind, "instructions": samples.instructions,
             "action_stats": norms[0].to_dict(), "proprio_stats": norms[1].to_dict(),
             "data": [str(f) for f in files], "data_hash": D.data_hash(files),
-            "render": render_settings(files), "data_fraction": args.data_fraction,
+            "suites": dataset_suites(files), "render": render_settings(files),
+            "data_fraction": args.data_fraction,
             "episodes": samples.episodes,
             "samples": len(samples), "val_samples": len(val) if val else 0,
             "seed": args.seed, "config_name": args.config, "params": parameter_count(net),

@@ -51,17 +51,6 @@ class Episode:
     actions: list[list[int]]  # FAST ids of the chunk at keyframe t (complete chunks only)
 
 
-def data_files(path: str | Path) -> list[Path]:
-    """The ``*.hdf5`` files of a suite folder (or one file)."""
-    path = Path(path)
-    files = [path] if path.is_file() else sorted(path.glob("*.hdf5"))
-    if not files:
-        raise DatasetError(f"{path}: no .hdf5 demo files (collect them with flowvla-bench "
-                           "collect --suite ... --out data/ and add flow with flowvla-bench "
-                           "flow data/<suite>)")
-    return files
-
-
 def data_hash(files: list[Path]) -> str:
     h = hashlib.sha256()
     for f in files:

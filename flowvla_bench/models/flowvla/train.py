@@ -26,7 +26,7 @@ from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 from transformers import get_cosine_with_min_lr_schedule_with_warmup
 
-from flowvla_bench.data.layout import render_settings
+from flowvla_bench.data.layout import dataset_suites, demo_files, render_settings
 from flowvla_bench.harness.agent import checkpoint_hash
 from flowvla_bench.models.flowvla import dataset as D
 from flowvla_bench.models.flowvla.config import STAGES, FlowVLAConfig
@@ -44,12 +44,16 @@ from flowvla_bench.provenance import provenance
 logger = logging.getLogger(__name__)
 BACKBONE = ("d_model", "n_layers", "n_heads", "d_ff", "max_positions", "rope_theta")
 OPTIM, TRAINER = "optimizer.safetensors", "trainer.json"
+# bf16: the training forward autocasts matmuls to bfloat16, which this CPU runs on its AMX
+# units (see benchmarks/train_throughput.py); weights, optimiser, loss and validation stay
+# fp32. torch.autocast rather than Accelerate's mixed_precision, which is fixed per process.
+PRECISIONS = {"fp32": None, "bf16": torch.bfloat16}
 
 
 @dataclass
 class TrainArgs:
     stage: int
-    data: Path  # a suite folder of HDF5 demos (with flow), or one file
+    data: Path | list[Path]  # HDF5 demos (with flow): files, or suite folders (several: joint)
     vq: Path  # VQTokenizer directory
     fast: Path  # FASTTokenizer directory (stage 1 needs its vocab size for the layout)
     out: Path
@@ -67,6 +71,7 @@ class TrainArgs:
     wrist: bool = False
     proprio: bool = False
     threads: int | None = None  # torch CPU threads (None: torch's default)
+    precision: str = "fp32"  # "bf16": autocast matmuls to bfloat16 (fp32 weights and loss)
     overrides: dict[str, Any] | None = None  # any other FlowVLAConfig field
 
 
@@ -171,10 +176,12 @@ def _train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None) -> Pa
     cfg = _config(args)
     if args.threads:  # on a shared 2-core box, 1 thread is far faster than 2 (see docs)
         torch.set_num_threads(args.threads)
+    if args.precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {args.precision!r}")
     acc = Accelerator()
     set_seed(args.seed)
     vq, fast = VQTokenizer.load(args.vq), FASTTokenizer.load(args.fast)
-    files = D.data_files(args.data)
+    files = demo_files(args.data)
     tok_key = checkpoint_hash(Path(args.vq)) + checkpoint_hash(Path(args.fast))
     episodes, val_episodes = (
         D.load_episodes(files, vq, fast if args.stage == 2 else None, cfg.camera, cfg.wrist,
@@ -193,11 +200,12 @@ def _train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None) -> Pa
     meta = {"stage": args.stage, "vq": str(Path(args.vq).resolve()),
             "vq_hash": checkpoint_hash(Path(args.vq)), "fast": str(Path(args.fast).resolve()),
             "fast_hash": checkpoint_hash(Path(args.fast)), "data": [str(f) for f in files],
-            "data_hash": D.data_hash(files), "render": render_settings(files),
+            "data_hash": D.data_hash(files), "suites": dataset_suites(files),
+            "render": render_settings(files),
             "data_fraction": args.data_fraction, "episodes": len(episodes),
             "samples": len(samples), "seed": args.seed,
             "val_episodes": len(val_episodes), "val_samples": len(val_samples),
-            "config_name": args.config, "params": n_params(model),
+            "config_name": args.config, "params": n_params(model), "precision": args.precision,
             "proprio_q01": prange[0].tolist(), "proprio_q99": prange[1].tolist(),
             "args": {k: str(v) for k, v in asdict(args).items()}, **provenance(), **init_meta}
 
@@ -237,7 +245,10 @@ def _train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None) -> Pa
         idx = rng.integers(0, len(samples), cfg.batch_size * world)[rank::world]
         batch = {k: v.to(acc.device) for k, v in
                  D.collate([samples[i] for i in idx], vocab.pad).items()}
-        logits = model(input_ids=batch["ids"], attention_mask=batch["attention_mask"]).logits
+        with torch.autocast(acc.device.type, dtype=PRECISIONS[args.precision],
+                            enabled=args.precision != "fp32"):
+            logits = model(input_ids=batch["ids"],
+                           attention_mask=batch["attention_mask"]).logits.float()
         loss, per_kind = sequence_loss(logits, batch["ids"], batch["weights"], batch["kinds"])
         opt.zero_grad(set_to_none=True)
         acc.backward(loss)
