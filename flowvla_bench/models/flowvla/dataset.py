@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -108,9 +109,11 @@ def load_episodes(files: list[Path], vq, fast, camera: str = "agentview", wrist:
             else:
                 arrays = {f"{n}/{k}": v for n in names
                           for k, v in _encode_demo(f, n, vq, fast, camera, wrist).items()}
-                if tokenizer_key:
+                if tokenizer_key:  # atomically: trainers running side by side share it
                     cache.parent.mkdir(exist_ok=True)
-                    save_file(arrays, str(cache))
+                    tmp = cache.with_name(f"{cache.name}.{os.getpid()}.tmp")
+                    save_file(arrays, str(tmp))
+                    os.replace(tmp, cache)
         finally:
             f.close()
         held = [n for i, n in enumerate(names)
