@@ -97,26 +97,27 @@ def eval_section(r: dict) -> list[str]:
 
 
 def train_section(r: dict) -> list[str]:
-    rows = [[x["config"], str(x["stage"]), str(x["threads"]), f"{x['tokens_per_step']:.0f}",
-             f"{x['tokens_per_s']:.0f}", f"{x['s_per_step']:.2f}", f"{x['startup_s']:.0f}",
-             f"{x['peak_rss_mb']:.0f}"] for x in r["rows"]]
+    rows = [[x["config"], str(x["stage"]), str(x["threads"]), x.get("precision", "fp32"),
+             f"{x['tokens_per_step']:.0f}", f"{x['tokens_per_s']:.0f}", f"{x['s_per_step']:.2f}",
+             f"{x['startup_s']:.0f}", f"{x['peak_rss_mb']:.0f}"] for x in r["rows"]]
     lines = ["## Training throughput (`train_throughput.py`)", "", _machine(r["machine"]), "",
-             *_table(["config", "stage", "threads", "tokens / step", "tokens / s", "s / step",
-                      "start-up (s)", "peak RSS (MiB)"], rows), ""]
+             *_table(["config", "stage", "threads", "precision", "tokens / step", "tokens / s",
+                      "s / step", "start-up (s)", "peak RSS (MiB)"], rows), ""]
     p = r.get("mini_projection")
-    mini1 = [x for x in r["rows"] if x["config"] == "mini" and x["threads"] == 1]
-    if p and mini1:
-        busy = sum(x["cpu_s"] for x in mini1) / sum(x["wall_s"] for x in mini1)
-        lines.append(f"- At 1 thread the trainer got {busy:.0%} of a core (CPU / wall time); "
-                     f"on an idle core the projection scales to about "
-                     f"{p['minutes'] * busy:.0f} min.")
-    if p:
-        lines += [f"- One mini stage 1 + stage 2 ({p['steps_per_stage']} steps each, best "
-                  f"thread count per stage {p['threads']}): **{p['minutes']:.0f} min** "
-                  f"(goal {p['goal_min']:.0f}): {_verdict(p['minutes'], p['goal_min'], False)}.",
-                  f"- Peak RSS of mini training: **{p['peak_rss_mb']:.0f} MiB** (goal "
-                  f"{p['rss_goal_mb']} MiB): "
-                  f"{_verdict(p['peak_rss_mb'], p['rss_goal_mb'], False)}."]
+    if not p:
+        return lines
+    # records from before precisions were compared: one fp32 projection
+    by = p.get("by_precision") or {"fp32": {"minutes": p["minutes"], "threads": p["threads"]}}
+    for precision, q in by.items():
+        verdict = f"here {_verdict(q['minutes'], p['goal_min'], False)}"
+        if "minutes_idle_core" in q:  # the same steps at this run's CPU time per step
+            verdict += (f"; about {q['minutes_idle_core']:.0f} min projected to an idle core "
+                        f"(CPU time): {_verdict(q['minutes_idle_core'], p['goal_min'], False)}")
+        lines.append(f"- One mini stage 1 + stage 2 ({p['steps_per_stage']} steps each, "
+                     f"{precision}, best thread count per stage {q['threads']}): "
+                     f"**{q['minutes']:.0f} min** here (goal {p['goal_min']:.0f}): {verdict}.")
+    lines.append(f"- Peak RSS of mini training: **{p['peak_rss_mb']:.0f} MiB** (goal "
+                 f"{p['rss_goal_mb']} MiB): {_verdict(p['peak_rss_mb'], p['rss_goal_mb'], False)}.")
     return lines + [""]
 
 
