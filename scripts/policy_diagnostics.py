@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from flowvla_bench.data.layout import demo_names, read
+from flowvla_bench.data.layout import demo_files, demo_names, read
 from flowvla_bench.harness.agent import build_agent, checkpoint_hash, load_spec
 from flowvla_bench.harness.tables import markdown_table
 from flowvla_bench.models.flowvla import dataset as D
@@ -109,7 +109,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--json", help="write the results here")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
-    files = D.data_files(args.data)
+    files = demo_files(args.data)
     results = []
     for item in args.agent:
         if "=" not in item:
