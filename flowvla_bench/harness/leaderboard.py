@@ -150,8 +150,8 @@ def libero_md(df: pd.DataFrame, records: list[dict]) -> str:
     intro = ("LIBERO-style suites (paper Q1): trial i starts from fixed initial state i, "
              "then 10 no-op steps, then the suite's step limit. Avg is the mean of the four "
              f"suite success rates. An agent marked {JOINT} is one checkpoint trained on the "
-             "demos of all four suites together (as UniVLA and the paper train); the others "
-             "are trained on each suite's demos alone. " + CELL_NOTE)
+             "demos of several suites at once (UniVLA and the paper train on all four); the "
+             "others are trained on each suite's demos alone. " + CELL_NOTE)
     return _page("LIBERO", intro, body, records)
 
 

@@ -177,7 +177,7 @@ def _train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None) -> Pa
     if args.threads:  # on a shared 2-core box, 1 thread is far faster than 2 (see docs)
         torch.set_num_threads(args.threads)
     if args.precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {PRECISIONS}, got {args.precision!r}")
+        raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {args.precision!r}")
     acc = Accelerator()
     set_seed(args.seed)
     vq, fast = VQTokenizer.load(args.vq), FASTTokenizer.load(args.fast)
