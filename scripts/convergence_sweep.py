@@ -8,7 +8,9 @@ For every mode (full, no_cot), data fraction and seed: stage 1 and stage 2 on th
 across seeds), ``convergence.png`` (success vs step, as in the paper's figure) and
 ``convergence.md``, which gives for each fraction the step at which each curve first
 reaches the other's peak (the paper: FlowVLA reaches the no-CoT peak in about a third of
-the steps). Rerunning the command resumes (see ``flowvla_bench/harness/sweeps.py``).
+the steps). Grasp (the object held at any step) gets the same curves and table: where
+success is near zero it is the signal left. Rerunning the command resumes (see
+``flowvla_bench/harness/sweeps.py``).
 
     python scripts/convergence_sweep.py --suite libero_long --fractions 1.0 0.5 --eval-every 100
 """
@@ -46,9 +48,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
+METRICS = {"success": "success rate (%)", "grasp": "grasp rate (%)"}
+
+
 def curves(records: list[dict]) -> pd.DataFrame:
-    """One row per (mode, fraction, seed, step) with its Wilson interval, then one
-    ``seed = mean`` row per (mode, fraction, step) over the seeds."""
+    """One row per (mode, fraction, seed, step) with success and grasp rates and the
+    success's Wilson interval, then one ``seed = mean`` row per (mode, fraction, step)
+    with the mean and std over the seeds."""
     df = pd.DataFrame.from_records(records)
     rows = []
     for (mode, frac, seed, step), g in df.groupby(
@@ -57,16 +63,19 @@ def curves(records: list[dict]) -> pd.DataFrame:
         lo, hi = wilson_interval(k, n)
         rows.append({"mode": mode, "data_fraction": frac, "seed": str(seed), "step": step,
                      "n": n, "successes": k, "success": k / n, "success_std": float("nan"),
-                     "ci_low": lo, "ci_high": hi})
+                     "ci_low": lo, "ci_high": hi, "grasps": int(g["grasp"].sum()),
+                     "grasp": float(g["grasp"].mean()), "grasp_std": float("nan")})
     per_seed = pd.DataFrame(rows)
     means = []
     for (mode, frac, step), g in per_seed.groupby(["mode", "data_fraction", "step"]):
-        means.append({"mode": mode, "data_fraction": frac, "seed": "mean", "step": step,
-                      "n": int(g["n"].sum()), "successes": int(g["successes"].sum()),
-                      "success": float(g["success"].mean()),
-                      "success_std": float(g["success"].std(ddof=1)) if len(g) > 1
-                      else float("nan"),
-                      "ci_low": float("nan"), "ci_high": float("nan"), "seeds": len(g)})
+        row = {"mode": mode, "data_fraction": frac, "seed": "mean", "step": step,
+               "n": int(g["n"].sum()), "successes": int(g["successes"].sum()),
+               "grasps": int(g["grasps"].sum()), "ci_low": float("nan"),
+               "ci_high": float("nan"), "seeds": len(g)}
+        for metric in METRICS:
+            row[metric] = float(g[metric].mean())
+            row[f"{metric}_std"] = float(g[metric].std(ddof=1)) if len(g) > 1 else float("nan")
+        means.append(row)
     return pd.concat([per_seed, pd.DataFrame(means)], ignore_index=True).sort_values(
         ["data_fraction", "mode", "seed", "step"], ascending=[False, True, True, True],
         kind="stable").reset_index(drop=True)
@@ -84,32 +93,32 @@ def plot(table: pd.DataFrame, path: Path, title: str) -> None:
     import matplotlib.pyplot as plt
 
     mean = table[table["seed"] == "mean"]
-    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
+    fig, axes = plt.subplots(1, len(METRICS), figsize=(11, 4.2), dpi=120)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for i, frac in enumerate(sorted(mean["data_fraction"].unique(), reverse=True)):
-        for mode, label in MODES.items():
-            c = mean[(mean["mode"] == mode) & (mean["data_fraction"] == frac)]
-            if not len(c):
-                continue
-            seeds = table[(table["mode"] == mode) & (table["data_fraction"] == frac)
-                          & (table["seed"] != "mean")]
-            ax.plot(c["step"], 100 * c["success"], color=colours[i % len(colours)],
-                    linestyle="-" if mode == "full" else "--", marker="o", markersize=3,
-                    label=f"{label}, {100 * frac:g}% data")
-            if seeds["seed"].nunique() == 1:  # one seed: its Wilson band
-                ax.fill_between(seeds["step"], 100 * seeds["ci_low"], 100 * seeds["ci_high"],
-                                color=colours[i % len(colours)], alpha=0.12)
-            else:
-                std = c["success_std"].fillna(0)
-                ax.fill_between(c["step"], 100 * (c["success"] - std),
-                                100 * (c["success"] + std),
-                                color=colours[i % len(colours)], alpha=0.12)
-    ax.set_xlabel("stage-2 training step")
-    ax.set_ylabel("success rate (%)")
-    ax.set_ylim(-2, 102)
-    ax.set_title(title, fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    for ax, (metric, ylabel) in zip(axes, METRICS.items(), strict=True):
+        for i, frac in enumerate(sorted(mean["data_fraction"].unique(), reverse=True)):
+            colour = colours[i % len(colours)]
+            for mode, label in MODES.items():
+                c = mean[(mean["mode"] == mode) & (mean["data_fraction"] == frac)]
+                if not len(c):
+                    continue
+                seeds = table[(table["mode"] == mode) & (table["data_fraction"] == frac)
+                              & (table["seed"] != "mean")]
+                ax.plot(c["step"], 100 * c[metric], color=colour,
+                        linestyle="-" if mode == "full" else "--", marker="o", markersize=3,
+                        label=f"{label}, {100 * frac:g}% data")
+                if metric == "success" and seeds["seed"].nunique() == 1:  # its Wilson band
+                    low, high = seeds["ci_low"], seeds["ci_high"]
+                else:
+                    std = c[f"{metric}_std"].fillna(0)
+                    low, high = c[metric] - std, c[metric] + std
+                ax.fill_between(c["step"], 100 * low, 100 * high, color=colour, alpha=0.12)
+        ax.set_xlabel("stage-2 training step")
+        ax.set_ylabel(ylabel)
+        ax.set_ylim(-2, 102)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
@@ -117,8 +126,9 @@ def plot(table: pd.DataFrame, path: Path, title: str) -> None:
     sweeps.write_text(path, buf.getvalue())
 
 
-def peaks(table: pd.DataFrame) -> list[sweeps.Reach]:
-    """For each fraction: FlowVLA reaching the no-CoT peak, and no-CoT reaching FlowVLA's."""
+def peaks(table: pd.DataFrame, metric: str = "success") -> list[sweeps.Reach]:
+    """For each fraction: FlowVLA reaching the no-CoT peak of ``metric``, and no-CoT
+    reaching FlowVLA's."""
     mean = table[table["seed"] == "mean"]
     out = []
     for frac in sorted(mean["data_fraction"].unique(), reverse=True):
@@ -127,27 +137,33 @@ def peaks(table: pd.DataFrame) -> list[sweeps.Reach]:
             continue
         (a, la), (b, lb) = MODES.items()
         tag = f" ({100 * frac:g}% data)"
-        out.append(sweeps.reach_peak(la + tag, c[a]["step"], c[a]["success"], lb + tag,
-                                     c[b]["step"], c[b]["success"]))
-        out.append(sweeps.reach_peak(lb + tag, c[b]["step"], c[b]["success"], la + tag,
-                                     c[a]["step"], c[a]["success"]))
+        out.append(sweeps.reach_peak(la + tag, c[a]["step"], c[a][metric], lb + tag,
+                                     c[b]["step"], c[b][metric]))
+        out.append(sweeps.reach_peak(lb + tag, c[b]["step"], c[b][metric], la + tag,
+                                     c[a]["step"], c[a][metric]))
     return out
 
 
-def report(reaches: list[sweeps.Reach], records: list[dict], statement: str) -> str:
+def reach_table(reaches: list[sweeps.Reach]) -> str:
     rows = [[r.curve, r.target, f"{100 * r.target_peak:.1f}% at step {r.target_peak_step}",
              "never" if r.step is None else str(r.step),
              "—" if r.ratio is None else f"{r.ratio:.2f}"] for r in reaches]
+    return markdown_table(["curve", "reaches the peak of", "that peak", "at step", "ratio"],
+                          rows) if rows else "not run: no pair of curves yet."
+
+
+def report(table: pd.DataFrame, records: list[dict], statement: str) -> str:
     prov = sweeps.records_summary(records)
     lines = ["# Convergence (paper Q3)", "",
              "Generated by `scripts/convergence_sweep.py` from the records in `results/`. "
-             "Success is the mean over training seeds at each evaluated stage-2 step; "
+             "Each rate is the mean over training seeds at each evaluated stage-2 step; "
              "\"reaches\" means at or above the other curve's peak; the ratio is that step "
              "over the step of the other curve's own peak. A peak of 0% is reached "
-             "trivially.", "", f"Budget: {statement}.", "",
-             markdown_table(["curve", "reaches the peak of", "that peak", "at step", "ratio"],
-                            rows) if rows else "not run: no pair of curves yet.", "",
-             "## How these numbers were produced", ""]
+             "trivially.", "", f"Budget: {statement}.", "", "## Success", "",
+             reach_table(peaks(table, "success")), "", "## Grasp", "",
+             "The object held at any step of the episode.", "",
+             reach_table(peaks(table, "grasp")), "", "## How these numbers were produced",
+             ""]
     lines += [f"- {k}: " + ", ".join(f"`{v}`" for v in vals) for k, vals in prov.items()]
     lines.append(f"- records: {len(records)}")
     return "\n".join(lines) + "\n"
@@ -184,7 +200,7 @@ def main(argv: list[str] | None = None) -> None:
                       table.to_csv(index=False, float_format="%.6g"))
     plot(table, here / "convergence.png",
          f"{budget.suite}: success vs stage-2 step\n{budget.statement()}")
-    text = report(peaks(table), records, budget.statement())
+    text = report(table, records, budget.statement())
     sweeps.write_text(here / "convergence.md", text)
     print(f"\nwrote {here}/convergence.csv, convergence.png, convergence.md\n")
     print(text.split("## How")[0])

@@ -11,6 +11,13 @@ resumes: finished stages and recorded episodes are skipped (``flowvla_bench/harn
     python scripts/joint_sweep.py --data data/train/libero_spatial data/train/libero_object \\
         data/train/libero_goal data/train/libero_long --vq ckpt/vq-mini-joint \\
         --fast ckpt/fast-libero-joint --modes full no_cot --seeds 0 --trials 10
+
+The Simpler-style table (Q1 Simpler) is the same sweep on those four suites, trained on
+their base scenes and evaluated under both of SimplerEnv's protocols:
+
+    python scripts/joint_sweep.py --suites simpler_spoon_on_towel simpler_carrot_on_plate \
+        simpler_stack_block simpler_eggplant_in_basket --data data/train/simpler_* \
+        --protocols visual_matching variant_aggregation ...
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ import argparse
 import logging
 from pathlib import Path
 
+from flowvla_bench.envs.variants import PROTOCOLS, protocols_variants
 from flowvla_bench.harness import sweeps
 from flowvla_bench.harness.leaderboard import LIBERO_SUITES
 
@@ -32,6 +40,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="the suites evaluated (default: the four LIBERO-style suites)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds")
     p.add_argument("--modes", nargs="+", default=["full", "no_cot"], choices=MODES)
+    p.add_argument("--protocols", nargs="+", default=["visual_matching"], choices=PROTOCOLS,
+                   help="evaluation protocols (envs/variants.py): the default scene, and/or "
+                        "every level of every variant factor")
     p.add_argument("--publish", metavar="LEADERBOARD",
                    help="also copy the records into LEADERBOARD/results and rebuild it")
     args = p.parse_args(argv)
@@ -45,6 +56,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     budgets = [sweeps.budget_from_args(argparse.Namespace(**{**vars(args), "suite": s}))
                for s in args.suites]  # every suite's budget checked before any training
+    variants = protocols_variants(args.protocols)
     command = sweeps.command_line()
     root = Path(args.out)
     results = root / "joint" / "results"
@@ -55,7 +67,7 @@ def main(argv: list[str] | None = None) -> None:
             for budget in budgets:
                 out = results / f"joint_{cell.agent}_{budget.suite}.jsonl"
                 records = sweeps.evaluate(budget, cell, stage2 / "last", out, command,
-                                          sweep="joint")
+                                          sweep="joint", variants=variants)
                 print(f"{cell.name} on {budget.suite}: "
                       f"{sum(r['success'] for r in records)}/{len(records)} successes")
     if args.publish:

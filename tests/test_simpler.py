@@ -12,7 +12,12 @@ from flowvla_bench.envs.suites import get_suite
 from flowvla_bench.envs.task_env import TaskSuiteEnv
 from flowvla_bench.experts.scripted import ScriptedExpert
 from flowvla_bench.sim.bddl import parse_bddl
-from flowvla_bench.sim.episode_grid import grid_episodes, scene_episodes
+from flowvla_bench.sim.episode_grid import (
+    JITTER_XY,
+    grid_episodes,
+    jittered_grid_states,
+    scene_episodes,
+)
 from flowvla_bench.sim.episode_metrics import EpisodeMetrics, source_object, touches_only
 from flowvla_bench.sim.init_states import HOLD
 from flowvla_bench.sim.predicates import goal_satisfied
@@ -101,6 +106,26 @@ def test_stored_states_put_objects_at_their_grid_points(envs, name):
             dyaw = np.angle(np.exp(1j * (np.arctan2(x_axis[1], x_axis[0]) - p.yaw)))
             assert abs(dyaw) < 0.05, f"state {i}: {p.obj} yaw off by {dyaw:.3f} rad"
 
+
+@pytest.mark.parametrize("name", ["simpler_carrot_on_plate", "simpler_stack_block"])
+def test_training_states_are_near_the_grid_never_on_it_and_seeded(envs, name):
+    env = envs[name]
+    scene = env.scene
+    states, _ = jittered_grid_states(scene, 3, seed=7)
+    again, _ = jittered_grid_states(scene, 3, seed=7)
+    assert np.array_equal(states, again), "the same seed gives the same states"
+    assert not np.array_equal(states, jittered_grid_states(scene, 3, seed=8)[0])
+    movable = [n for n, e in scene.entities.items() if not e.info.fixture]
+    grid = [{p.obj: np.array(p.xy) for p in e} for e in scene_episodes(scene)]
+    for state in states:
+        env.reset(options={"init_state": 0})
+        scene.sim.set_state_from_flattened(state)
+        scene.sim.forward()
+        xy = {n: scene.body_pos(n)[:2] - TABLE_TOP[:2] for n in movable}
+        nearest = min(grid, key=lambda g: sum(np.linalg.norm(xy[n] - g[n]) for n in movable))
+        off = [np.linalg.norm(xy[n] - nearest[n]) for n in movable]
+        assert max(off) < np.sqrt(2) * JITTER_XY + 0.01, f"too far from the grid: {off}"
+        assert max(off) > 1e-3, "a training state sits on an evaluation state"
 
 GRID_TASK = """(define (problem grid) (:domain robosuite) (:language put a on b)
   (:regions (pa (:target main_table) (:ranges ((0 0 0 0) (0.3 0 0.3 0)))

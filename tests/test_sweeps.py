@@ -231,3 +231,37 @@ def test_joint_sweep_trains_one_checkpoint_on_every_suite_and_gives_it_joint_row
     row = next(line for line in table.splitlines() if line.startswith("| flowvla (joint) |"))
     assert row.count("% [") == 2 and "| not run |" in row, row  # Goal and Long not run
     assert "flowvla-no-cot" not in table and check(board) == []
+
+
+def test_convergence_sweep_evaluates_every_step_checkpoint_and_writes_both_curves(
+        synthetic, tmp_path):  # noqa: F811
+    pytest.importorskip("matplotlib")
+    data, vq, fast = synthetic
+    out = tmp_path / "sweeps"
+    cmd = [sys.executable, str(REPO / "scripts" / "convergence_sweep.py"), "--suite", SUITE,
+           "--config", "tiny", "--seeds", "0", "--fractions", "1.0", "0.5",
+           "--stage1-steps", "2", "--stage2-steps", "4", "--eval-every", "2",
+           "--tasks", "0", "--trials", "1", "--max-steps", "10", "--threads", "1",
+           "--data", str(data), "--vq", str(vq), "--fast", str(fast), "--out", str(out)]
+    run_sweep(cmd)
+    here = out / "convergence" / SUITE
+    import pandas as pd
+
+    table = pd.read_csv(here / "convergence.csv")
+    seeds = table[table["seed"] != "mean"]
+    assert sorted(set(zip(seeds["mode"], seeds["data_fraction"], seeds["step"],
+                          strict=True))) == [(m, f, s) for m in ("full", "no_cot")
+                                             for f in (0.5, 1.0) for s in (2, 4)]
+    assert (seeds["n"] == 1).all() and seeds["grasp"].between(0, 1).all()
+    assert (here / "convergence.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    text = (here / "convergence.md").read_text()
+    assert "## Success" in text and "## Grasp" in text
+    assert text.count("| FlowVLA (100% data) | no CoT (100% data) |") == 2, text
+    records = [r for f in sorted((here / "results").glob("*.jsonl"))
+               for r in read_records(f).records]
+    assert sorted({(r["train_step"], r["data_fraction"]) for r in records}) == [
+        (2, 0.5), (2, 1.0), (4, 0.5), (4, 1.0)]
+    assert all(r["sweep"] == "convergence" and r["checkpoint_hash"] for r in records)
+    again = run_sweep(cmd)  # finished: nothing trained or evaluated again
+    assert ": training " not in again.stderr
+    assert again.stderr.count("1 already recorded, 0 to run") == 8

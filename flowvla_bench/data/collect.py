@@ -10,7 +10,8 @@ episode of a task is accounted for, the parts (and any earlier merged file) are 
 ``<out>/<suite>/<task>_demo.hdf5``, again through a temporary file, and the parts removed.
 
 Init states ``0..49`` (the suite's ``init_states_per_task``) are the task's fixed states.
-More demos use extra states from the same generator (``generate_init_states``), seeded with
+More demos use extra states from the same generator (``generate_init_states``; for grid
+suites, ``jittered_grid_states``: near the grid, never on it), seeded with
 ``EXTRA_STATES_SEED + 1000 * task + index`` and recorded in each demo's attributes.
 """
 
@@ -173,10 +174,13 @@ def init_state(env, task: int, index: int) -> tuple[np.ndarray, str, int | None]
     """(state, source, seed): a fixed state, or an extra one from the seeded generator."""
     if index < fixed_states(env.suite):
         return env.init_states[index], "fixed", None
+    from flowvla_bench.sim.episode_grid import jittered_grid_states
     from flowvla_bench.sim.init_states import generate_init_states
 
     seed = EXTRA_STATES_SEED + 1000 * task + index
-    states, _ = generate_init_states(env.scene, 1, seed)
+    generate = jittered_grid_states if getattr(env.suite, "episode_grid", False) \
+        else generate_init_states
+    states, _ = generate(env.scene, 1, seed)
     return states[0], "generated", seed
 
 

@@ -18,7 +18,7 @@ import contextlib
 import dataclasses
 import logging
 import zlib
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -475,6 +475,14 @@ def protocol_variants(protocol: str) -> dict[str, list[str]]:
     if protocol not in PROTOCOLS:
         raise ValueError(f"unknown protocol {protocol!r}; valid: {', '.join(PROTOCOLS)}")
     return PROTOCOLS[protocol]
+
+
+def protocols_variants(protocols: Iterable[str]) -> list[str | None]:
+    """Every variant string the protocols evaluate, in order and once each; None is the
+    default scene."""
+    return list(dict.fromkeys(v or None for protocol in protocols
+                              for levels in protocol_variants(protocol).values()
+                              for v in levels))
 
 
 def aggregate_success(success: Mapping[str, float]) -> dict[str, float]:

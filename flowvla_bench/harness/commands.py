@@ -27,10 +27,9 @@ def _variants(args, suite) -> list[str | None]:
     if args.variant:
         return list(args.variant)
     if args.protocol:
-        from flowvla_bench.envs.variants import protocol_variants
+        from flowvla_bench.envs.variants import protocols_variants
 
-        return [v or None for levels in protocol_variants(args.protocol).values()
-                for v in levels]
+        return protocols_variants([args.protocol])
     return [None]
 
 

@@ -291,10 +291,11 @@ def step_checkpoints(stage2: Path, steps: int, every: int) -> list[Path]:
 
 # ------------------------------------------------------------------ evaluation
 def evaluate(budget: Budget, cell: Cell, checkpoint: Path, out: Path, command: str,
-             sweep: str) -> list[dict[str, Any]]:
-    """Run the harness on one checkpoint (only the episodes not yet recorded in ``out``);
-    every record also carries the training provenance of the checkpoint (the runner adds
-    its ``data_hash`` and ``train_git_sha``)."""
+             sweep: str, variants: Sequence[str | None] = (None,)) -> list[dict[str, Any]]:
+    """Run the harness on one checkpoint (only the episodes not yet recorded in ``out``),
+    in each of ``variants`` (None: the default scene); every record also carries the
+    training provenance of the checkpoint (the runner adds its ``data_hash`` and
+    ``train_git_sha``)."""
     from flowvla_bench.harness.agent import load_spec
     from flowvla_bench.harness.runner import RunConfig, run
 
@@ -307,7 +308,8 @@ def evaluate(budget: Budget, cell: Cell, checkpoint: Path, out: Path, command: s
              "stage1_hash": meta.get("init_hash"), "budget": budget.statement()}
     spec = load_spec(cell.agent, checkpoint=str(checkpoint), train_seed=cell.seed)
     return run(RunConfig(spec=spec, suite=budget.suite, tasks=budget.task_list(),
-                         trials=budget.trials, workers=budget.workers, out=Path(out),
+                         trials=budget.trials, variants=list(variants),
+                         workers=budget.workers, out=Path(out),
                          max_steps=budget.max_steps, command=command, extra=extra))
 
 
