@@ -64,6 +64,30 @@ def timed(fn, repeats: int) -> tuple[float, float]:
     return statistics.median(walls) * 1000, statistics.median(cpus) * 1000
 
 
+def token_anatomy(lean, pos: int, repeats: int) -> dict:
+    """What one lean decode step is made of: its count of top-level torch ops, and the CPU
+    time of its matmuls alone (the same one-row products, nothing else), against the step."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        lean.forward([5], pos)
+    ops = sum(1 for e in prof.events() if e.cpu_parent is None and e.name.startswith("aten::"))
+    x = torch.zeros(1, lean.dim)
+    weights = [w for layer in lean.layers for w in (layer[1], layer[2], layer[4])] + [lean.head]
+    down = [layer[5] for layer in lean.layers]
+    h = torch.zeros(1, lean.ff)
+
+    def matmuls():
+        for w in weights:
+            x @ w
+        for w in down:
+            h @ w
+
+    step = timed(lambda: lean.forward([5], pos), repeats * 10)
+    mm = timed(matmuls, repeats * 10)
+    return {"token_ops": ops, "token_cpu_ms": step[1], "token_matmul_cpu_ms": mm[1]}
+
+
 def measure(ckpt: str, decoder: str, threads: int, n_tok: int, repeats: int) -> dict:
     """One agent in this (fresh) process: chunk, per-token and per-part times, peak RSS."""
     from _common import peak_rss_mb
@@ -85,7 +109,8 @@ def measure(ckpt: str, decoder: str, threads: int, n_tok: int, repeats: int) -> 
     one = timed(lambda: agent.act(obs), repeats)
     vq_ms = timed(lambda: agent._observation(obs), repeats)
     per_tok = [(c - o) / max(n_tok - 1, 1) for c, o in zip(chunk, one, strict=True)]
-    return {"decoder": decoder, "threads": threads, "history": cfg.history,
+    anatomy = token_anatomy(agent.lean, context, repeats) if agent.lean is not None else {}
+    return {**anatomy, "decoder": decoder, "threads": threads, "history": cfg.history,
             "context_tokens": context, "tokens": n_tok,
             "ms_per_chunk": chunk[0], "cpu_ms_per_chunk": chunk[1],
             "ms_per_token": per_tok[0], "cpu_ms_per_token": per_tok[1],

@@ -146,6 +146,11 @@ def latency_section(r: dict) -> list[str]:
             lines.append(f"- {cfg} (lean, CPU ms): VQ encode {x['vq_encode_cpu_ms']:.1f} + "
                          f"prefill of {x['context_tokens']} context tokens and the first "
                          f"token {prefill:.1f} + {x['tokens'] - 1} more tokens {decode:.1f}.")
+        if x and "token_ops" in x:
+            share = x["token_matmul_cpu_ms"] / x["token_cpu_ms"]
+            lines.append(f"- {cfg} (lean): one decode step is {x['token_ops']} torch ops in "
+                         f"{x['token_cpu_ms']:.2f} CPU ms; its matmuls alone (the same one-row "
+                         f"products) take {x['token_matmul_cpu_ms']:.2f} ms ({share:.0%}).")
     for cfg in ("tiny", "mini"):
         lean, hf = by.get((cfg, "lean", 1)), by.get((cfg, "hf", 1))
         if lean and hf:

@@ -86,17 +86,20 @@ class LeanLlama:
         freqs = torch.outer(torch.arange(self.max_len, dtype=torch.float32), inv_freq)
         emb = torch.cat([freqs, freqs], dim=-1)
         scale = float(getattr(m.rotary_emb, "attention_scaling", 1.0))
-        self.cos, self.sin = emb.cos() * scale, emb.sin() * scale
-        shape = (len(self.layers), self.n_heads, self.max_len, self.head_dim)
-        self.k_cache = torch.zeros(shape, dtype=self.embed.dtype)
-        self.v_cache = torch.zeros(shape, dtype=self.embed.dtype)
+        cos, sin = emb.cos() * scale, emb.sin() * scale
+        # RoPE on q, k and v at once in four ops, x * cos + x[perm] * sin: x[perm] * sin is
+        # HF's rotate_half(x) * sin with the sign folded into sin, and v's rows (cos 1,
+        # sin 0) leave v as it was. Decoding one token is bound by the count of ops.
+        half = self.head_dim // 2
+        self.perm = torch.cat([torch.arange(half, self.head_dim), torch.arange(half)])
+        signed = torch.cat([-sin[:, :half], sin[:, half:]], dim=-1)
+        self.cos = torch.stack([cos, cos, torch.ones_like(cos)])  # (3, max_len, head_dim)
+        self.sin = torch.stack([signed, signed, torch.zeros_like(sin)])
+        # a layer's keys and values side by side, so that one write stores both
+        self.kv_cache = torch.zeros((len(self.layers), self.n_heads, 2, self.max_len,
+                                     self.head_dim), dtype=self.embed.dtype)
         self.ff = self.layers[0][5].shape[0]
         self.scale = self.head_dim ** -0.5
-
-    def _rope(self, x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
-        half = self.head_dim // 2
-        rotated = torch.cat([-x[..., half:], x[..., :half]], dim=-1)
-        return x * cos + rotated * sin
 
     @torch.inference_mode()
     def forward(self, ids: list[int], start: int) -> torch.Tensor:
@@ -106,17 +109,17 @@ class LeanLlama:
             raise ValueError(f"context of {end} tokens exceeds max_positions {self.max_len}")
         h, d, nh, hd = self.n_heads, self.dim, self.n_heads, self.head_dim
         x = self.embed[torch.tensor(ids)]  # (n, d)
-        cos, sin = self.cos[start:end], self.sin[start:end]
+        cos, sin = self.cos[:, start:end], self.sin[:, start:end]
         mask = None
         if n > 1:  # causal within the new tokens; everything cached is visible
             mask = torch.ones(n, end, dtype=torch.bool).tril(start)
         for i, (w_in, w_qkv, w_o, w_post, w_gu, w_down) in enumerate(self.layers):
             y = torch.nn.functional.rms_norm(x, (d,), w_in, self.eps)
-            qkv = (y @ w_qkv).view(n, 3, nh, hd).transpose(0, 2)  # (nh, 3, n, hd)
-            q = self._rope(qkv[:, 0], cos, sin)
-            self.k_cache[i, :, start:end] = self._rope(qkv[:, 1], cos, sin)
-            self.v_cache[i, :, start:end] = qkv[:, 2]
-            keys, values = self.k_cache[i, :, :end], self.v_cache[i, :, :end]
+            qkv = (y @ w_qkv).view(n, 3, nh, hd).permute(2, 1, 0, 3)  # (nh, 3, n, hd)
+            qkv = qkv * cos + qkv[..., self.perm] * sin
+            cache = self.kv_cache[i]
+            cache[:, :, start:end] = qkv[:, 1:]
+            q, keys, values = qkv[:, 0], cache[:, 0, :end], cache[:, 1, :end]
             if n == 1:  # one query: plain softmax attention beats SDPA's CPU math path
                 att = torch.softmax((q @ keys.transpose(1, 2)) * self.scale, dim=-1) @ values
             else:
