@@ -17,7 +17,9 @@ their base scenes and evaluated under both of SimplerEnv's protocols:
 
     python scripts/joint_sweep.py --suites simpler_spoon_on_towel simpler_carrot_on_plate \
         simpler_stack_block simpler_eggplant_in_basket --data data/train/simpler_* \
-        --protocols visual_matching variant_aggregation ...
+        --protocols visual_matching variant_aggregation --trials 8 --trial-stride 3 ...
+
+(``--trial-stride 3``: 8 of each task's 24 grid episodes, spread over the grid.)
 """
 
 from __future__ import annotations

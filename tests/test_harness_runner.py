@@ -169,3 +169,29 @@ def test_rerun_after_sigkill_runs_only_missing_episodes(tmp_path):
 def test_unknown_agent_error_lists_the_available_agents():
     with pytest.raises(ValueError, match=r"unknown agent 'nope'; available agents: .*random"):
         load_spec("nope")
+
+
+def test_a_trial_stride_spreads_the_trials_over_the_fixed_states_and_numbers_them_so():
+    from flowvla_bench.harness.runner import plan_jobs, trial_states
+
+    cfg = RunConfig(spec=load_spec("random"), suite="simpler_stack_block", tasks=[0], trials=8,
+                    trial_stride=3, variants=[None, "lighting=darker"], out=Path("unused"))
+    jobs = plan_jobs(cfg, max_steps=10)
+    assert [j.trial for j in jobs] == [0, 3, 6, 9, 12, 15, 18, 21] * 2
+    assert [j.seed for j in jobs[:3]] == [0, 3, 6], "the episode seed follows the state"
+    assert trial_states(8, 3, per_task=24)[-1] == 21
+    with pytest.raises(ValueError, match=r"at most 8: the suite has 24 fixed initial states"):
+        trial_states(9, 3, per_task=24)
+    with pytest.raises(ValueError, match="--trial-stride must be >= 1, got 0"):
+        trial_states(2, 0)
+
+
+def test_run_cli_refuses_more_strided_trials_than_the_suite_has_states(tmp_path, capsys):
+    from flowvla_bench.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["run", "--agent", "random", "--suite", "simpler_stack_block", "--trials", "9",
+              "--trial-stride", "3", "--out", str(tmp_path)])
+    assert ("--trials must be >= 1 (with --trial-stride 3, at most 8: simpler_stack_block has "
+            "24 fixed initial states), got 9") in capsys.readouterr().err
+    assert not list(tmp_path.iterdir()), "nothing written"

@@ -40,21 +40,20 @@ def command_line() -> str:
 def cmd_run(args) -> None:
     from flowvla_bench.envs.suites import INIT_STATES_PER_TASK, get_suite
     from flowvla_bench.harness.agent import load_spec
-    from flowvla_bench.harness.runner import RunConfig, run
+    from flowvla_bench.harness.runner import RunConfig, run, trial_states
     from flowvla_bench.harness.tables import success_table, to_markdown
 
     suite = get_suite(args.suite)
     spec = load_spec(args.agent, checkpoint=args.checkpoint, train_seed=args.train_seed)
-    per_task = getattr(suite, "init_states_per_task", INIT_STATES_PER_TASK)
-    if not 1 <= args.trials <= per_task:
-        raise ValueError(f"--trials must be in 1..{per_task} for {suite.name} (one fixed "
-                         f"initial state per trial), got {args.trials}")
+    trial_states(args.trials, args.trial_stride,
+                 getattr(suite, "init_states_per_task", INIT_STATES_PER_TASK), suite.name)
     if args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
     if args.max_steps is not None and args.max_steps < 1:
         raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
     cfg = RunConfig(spec=spec, suite=suite.name, tasks=_task_list(args.tasks, suite),
-                    trials=args.trials, variants=_variants(args, suite), workers=args.workers,
+                    trials=args.trials, trial_stride=args.trial_stride,
+                    variants=_variants(args, suite), workers=args.workers,
                     video_every=args.video_every, out=Path(args.out), seed=args.seed,
                     max_steps=args.max_steps, command=args.command or command_line(),
                     backend=args.backend, ray_address=args.ray_address)
@@ -130,6 +129,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tasks", help="comma-separated task indices or names (default: all)")
     p.add_argument("--trials", type=int, default=50,
                    help="trials per task; trial i uses fixed initial state i (max 50)")
+    p.add_argument("--trial-stride", type=int, default=1,
+                   help="trial i uses fixed initial state i * stride instead, e.g. 8 trials "
+                        "with stride 3 spread over a Simpler-style task's 24 grid episodes")
     p.add_argument("--variant", action="append",
                    help="a domain-shift variant, e.g. lighting=darker (repeatable)")
     p.add_argument("--protocol", choices=PROTOCOLS,

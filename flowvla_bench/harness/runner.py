@@ -42,6 +42,7 @@ class RunConfig:
     tasks: list[int]
     trials: int
     variants: list[str | None] = field(default_factory=lambda: [None])
+    trial_stride: int = 1  # trial i uses initial state i * stride (and is numbered so)
     workers: int = 1
     video_every: int = 0  # 0: no videos
     out: Path = Path("results")
@@ -60,6 +61,20 @@ class RunConfig:
         return self.out / f"{self.spec.name}_{self.suite}.jsonl"
 
 
+def trial_states(trials: int, stride: int = 1, per_task: int | None = None,
+                 suite: str = "the suite") -> list[int]:
+    """The fixed initial states the trials use (each trial is numbered by its state): every
+    ``stride``-th from 0, so fewer trials still spread over a grid suite's episodes.
+    ``per_task`` (the suite's count of fixed states) is checked when given."""
+    if stride < 1:
+        raise ValueError(f"--trial-stride must be >= 1, got {stride}")
+    if trials < 1 or (per_task is not None and (trials - 1) * stride >= per_task):
+        most = "" if per_task is None else f" (with --trial-stride {stride}, at most " \
+            f"{(per_task - 1) // stride + 1}: {suite} has {per_task} fixed initial states)"
+        raise ValueError(f"--trials must be >= 1{most}, got {trials}")
+    return list(range(0, trials * stride, stride))
+
+
 def plan_jobs(cfg: RunConfig, max_steps: int) -> list[EpisodeJob]:
     """Every episode of the run, variant-major then task then trial (workers stay on a
     task, so they rarely rebuild their env); every ``video_every``-th gets a video."""
@@ -67,7 +82,7 @@ def plan_jobs(cfg: RunConfig, max_steps: int) -> list[EpisodeJob]:
     video_dir = cfg.out_file.parent / "videos"
     for variant in cfg.variants:
         for task in cfg.tasks:
-            for trial in range(cfg.trials):
+            for trial in trial_states(cfg.trials, cfg.trial_stride):
                 video = None
                 if cfg.video_every and index % cfg.video_every == 0:
                     tag = f"_{variant.replace('=', '-')}" if variant else ""

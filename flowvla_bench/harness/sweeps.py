@@ -57,7 +57,8 @@ class Budget:
     stage2_steps: int | None = None
     batch_size: int | None = None
     save_every: int = 100
-    trials: int = 50  # per task; trial i is fixed initial state i
+    trials: int = 50  # per task; trial i is fixed initial state i * trial_stride
+    trial_stride: int = 1
     tasks: list[int] | None = None  # None: every task of the suite
     workers: int = 1
     threads: int = 1
@@ -100,14 +101,15 @@ class Budget:
 
     def check(self) -> None:
         from flowvla_bench.envs.suites import INIT_STATES_PER_TASK, get_suite
+        from flowvla_bench.harness.runner import trial_states
 
         for flag, path in (*(("--data", d) for d in self.data_dirs), ("--vq", self.vq),
                            ("--fast", self.fast_dir)):
             if not Path(path).exists():
                 raise ValueError(f"{flag} {path} does not exist")
-        per_task = getattr(get_suite(self.suite), "init_states_per_task", INIT_STATES_PER_TASK)
-        if not 1 <= self.trials <= per_task:
-            raise ValueError(f"--trials must be in 1..{per_task}, got {self.trials}")
+        trial_states(self.trials, self.trial_stride,
+                     getattr(get_suite(self.suite), "init_states_per_task", INIT_STATES_PER_TASK),
+                     self.suite)
         self.task_list()
 
     @cached_property
@@ -127,9 +129,11 @@ class Budget:
         limit = f", step limit {self.max_steps}" if self.max_steps else ""
         inputs = "".join(f", {name}" for name in self.inputs)
         precision = f", {self.precision} training" if self.precision != "fp32" else ""
+        stride = (f" (initial states 0, {self.trial_stride}, {2 * self.trial_stride}, ...)"
+                  if self.trial_stride > 1 else "")
         return (f"config {self.config}, stage 1 {self.steps(1)} steps, stage 2 "
-                f"{self.steps(2)} steps{inputs}{precision}, trials per task {self.trials} "
-                f"on {tasks}{limit}")
+                f"{self.steps(2)} steps{inputs}{precision}, trials per task {self.trials}"
+                f"{stride} on {tasks}{limit}")
 
     @property
     def inputs(self) -> list[str]:
@@ -154,6 +158,8 @@ def add_budget_args(p: argparse.ArgumentParser, default_out: str = "runs/sweeps"
                    help="resumable checkpoint every N steps")
     p.add_argument("--trials", type=int, default=50,
                    help="evaluation trials per task (trial i = fixed initial state i)")
+    p.add_argument("--trial-stride", type=int, default=1,
+                   help="trial i uses fixed initial state i * stride instead")
     p.add_argument("--tasks", type=int, nargs="+", help="task indices (default: all)")
     p.add_argument("--workers", type=int, default=1, help="evaluation worker processes")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads for training")
@@ -172,6 +178,7 @@ def budget_from_args(ns: argparse.Namespace) -> Budget:
                     vq=Path(ns.vq), fast=ns.fast and Path(ns.fast),
                     stage1_steps=ns.stage1_steps, stage2_steps=ns.stage2_steps,
                     batch_size=ns.batch_size, save_every=ns.save_every, trials=ns.trials,
+                    trial_stride=ns.trial_stride,
                     tasks=ns.tasks, workers=ns.workers, threads=ns.threads,
                     max_steps=ns.max_steps, proprio=ns.proprio, wrist=ns.wrist,
                     precision=ns.precision)
@@ -308,7 +315,8 @@ def evaluate(budget: Budget, cell: Cell, checkpoint: Path, out: Path, command: s
              "stage1_hash": meta.get("init_hash"), "budget": budget.statement()}
     spec = load_spec(cell.agent, checkpoint=str(checkpoint), train_seed=cell.seed)
     return run(RunConfig(spec=spec, suite=budget.suite, tasks=budget.task_list(),
-                         trials=budget.trials, variants=list(variants),
+                         trials=budget.trials, trial_stride=budget.trial_stride,
+                         variants=list(variants),
                          workers=budget.workers, out=Path(out),
                          max_steps=budget.max_steps, command=command, extra=extra))
 
