@@ -13,15 +13,13 @@ from pathlib import Path
 import pytest
 from test_flowvla_train import synthetic  # noqa: F401  (the shared fixture)
 
+from flowvla_bench.harness.convergence import first_step_reaching, peak, reach_peak
 from flowvla_bench.harness.leaderboard import NOT_RUN, check
 from flowvla_bench.harness.results import episode_key, read_records
 from flowvla_bench.harness.sweeps import (
     Budget,
     Cell,
-    first_step_reaching,
-    peak,
     publish,
-    reach_peak,
     train_stage,
     trained_step,
 )
@@ -237,12 +235,13 @@ def test_convergence_sweep_evaluates_every_step_checkpoint_and_writes_both_curve
         synthetic, tmp_path):  # noqa: F811
     pytest.importorskip("matplotlib")
     data, vq, fast = synthetic
-    out = tmp_path / "sweeps"
+    out, board = tmp_path / "sweeps", tmp_path / "leaderboards"
     cmd = [sys.executable, str(REPO / "scripts" / "convergence_sweep.py"), "--suite", SUITE,
            "--config", "tiny", "--seeds", "0", "--fractions", "1.0", "0.5",
            "--stage1-steps", "2", "--stage2-steps", "4", "--eval-every", "2",
            "--tasks", "0", "--trials", "1", "--max-steps", "10", "--threads", "1",
-           "--data", str(data), "--vq", str(vq), "--fast", str(fast), "--out", str(out)]
+           "--data", str(data), "--vq", str(vq), "--fast", str(fast), "--out", str(out),
+           "--publish", str(board)]
     run_sweep(cmd)
     here = out / "convergence" / SUITE
     import pandas as pd
@@ -256,12 +255,23 @@ def test_convergence_sweep_evaluates_every_step_checkpoint_and_writes_both_curve
     assert (here / "convergence.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     text = (here / "convergence.md").read_text()
     assert "## Success" in text and "## Grasp" in text
-    assert text.count("| FlowVLA (100% data) | no CoT (100% data) |") == 2, text
+    assert text.count(f"| FlowVLA ({SUITE}, 100% data) | no CoT ({SUITE}, 100% data) |") == 2
     records = [r for f in sorted((here / "results").glob("*.jsonl"))
                for r in read_records(f).records]
     assert sorted({(r["train_step"], r["data_fraction"]) for r in records}) == [
         (2, 0.5), (2, 1.0), (4, 0.5), (4, 1.0)]
     assert all(r["sweep"] == "convergence" and r["checkpoint_hash"] for r in records)
+
+    # published: the leaderboard's convergence page is built from the same records, and no
+    # other table counts these evaluations of intermediate checkpoints
+    assert (board / "convergence.csv").read_text() == (here / "convergence.csv").read_text()
+    assert "| FlowVLA |" in (board / "convergence.md").read_text()
+    assert (board / "convergence.png").is_file() and check(board) == []
+    for page in ("ablations.md", "libero.md"):
+        assert "% [" not in (board / page).read_text().split("## How")[0], page
+    (board / "convergence.csv").write_text("edited\n")
+    assert any("convergence.csv is not what the records produce" in p for p in check(board))
+
     again = run_sweep(cmd)  # finished: nothing trained or evaluated again
     assert ": training " not in again.stderr
     assert again.stderr.count("1 already recorded, 0 to run") == 8

@@ -1,11 +1,13 @@
 """``leaderboards/``: Markdown and CSV tables regenerated from ``results/*.jsonl``.
 
 ``build`` writes ``libero.md``, ``simpler.md``, ``ablations.md``, ``world_model.md``,
-``metaworld.md`` and ``episodes.csv``; ``check`` rebuilds them in memory and fails when a
-file on disk differs or a record lacks provenance. Every table ends with how its numbers
-were produced: the commands, checkpoints, package versions and git commits of its
-records. Cells without records say "not run". Output is sorted and carries no timestamps,
-so the same records always give the same bytes.
+``metaworld.md``, ``episodes.csv``, and ``convergence.md``, ``.csv`` and ``.png`` (paper Q3,
+from the records with ``sweep = "convergence"``, which no other table counts: they are
+evaluations of intermediate checkpoints); ``check`` rebuilds them in memory (all but the
+PNG) and fails when a file on disk differs or a record lacks provenance. Every table ends
+with how its numbers were produced: the commands, checkpoints, package versions and git
+commits of its records. Cells without records say "not run". Output is sorted and carries
+no timestamps, so the same records always give the same bytes.
 
 Record kinds: episode records (``kind = "episode"``, written by ``flowvla-bench run``) and
 world-model records (``kind = "world_model"``, written by ``flowvla-bench eval-world-model``:
@@ -297,10 +299,19 @@ def _selected(records: list[dict], keep: Callable[[dict], bool]) -> list[dict]:
     return [r for r in records if keep(r)]
 
 
+def _is_convergence(record: dict[str, Any]) -> bool:
+    from flowvla_bench.harness.convergence import SWEEP
+
+    return record.get("sweep") == SWEEP
+
+
 def render(records: list[dict]) -> dict[str, str]:
-    """File name -> content, for every generated file."""
+    """File name -> content, for every generated text file."""
+    from flowvla_bench.harness import convergence
+
+    conv = [r for r in records if _is_convergence(r)]
     episodes = [{**r, "agent": row_agent(r)} for r in records
-                if r.get("kind", "episode") == "episode"]
+                if r.get("kind", "episode") == "episode" and not _is_convergence(r)]
     wm_records = [r for r in records if r.get("kind") == "world_model"]
     df = records_frame(episodes) if episodes else pd.DataFrame(
         columns=["agent", "suite", "task", "variant", "factor", "train_seed", "success"])
@@ -322,6 +333,8 @@ def render(records: list[dict]) -> dict[str, str]:
     else:
         csv = ",".join(by) + "\n"
     out["episodes.csv"] = csv
+    out["convergence.md"], out["convergence.csv"] = convergence.page(
+        conv, HEADER, provenance_section(conv))
     return out
 
 
@@ -333,6 +346,15 @@ def build(root: Path) -> list[Path]:
     for name, text in render(records).items():
         path = root / name
         path.write_text(text)
+        written.append(path)
+    conv = [r for r in records if _is_convergence(r)]
+    if conv:
+        from flowvla_bench.harness import convergence
+
+        suites = ", ".join(sorted({r["suite"] for r in conv}))
+        path = root / "convergence.png"
+        path.write_bytes(convergence.plot(convergence.curves(conv),
+                                          f"{suites}: stage-2 step (paper Q3)"))
         written.append(path)
     return written
 

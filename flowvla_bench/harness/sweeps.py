@@ -1,5 +1,5 @@
-"""What the sweep scripts (``scripts/*_sweep.py``) share: a budget, cells that resume,
-evaluation records with provenance, and the convergence analysis.
+"""What the sweep scripts (``scripts/*_sweep.py``) share: a budget, cells that resume, and
+evaluation records with provenance (the convergence analysis is ``harness/convergence.py``).
 
 A sweep is a grid of cells (mode x training seed x data fraction). A cell trains stage 1,
 then stage 2, with ``flowvla_bench.models.flowvla.train.train`` (which resumes from its own
@@ -33,7 +33,7 @@ import os
 import shlex
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -340,58 +340,3 @@ def publish(results: Path, board: Path) -> list[Path]:
     for src in sorted(Path(results).glob("*.jsonl")):
         write_text(Path(board) / "results" / src.name, src.read_bytes())
     return build(Path(board))
-
-
-# ------------------------------------------------------------------ convergence analysis
-@dataclass(frozen=True)
-class Reach:
-    """When curve ``curve`` first reaches the peak of curve ``target``."""
-
-    curve: str
-    target: str
-    target_peak: float
-    target_peak_step: int  # the first step at which the target attains its peak
-    step: int | None  # the first step of ``curve`` at or above that peak (None: never)
-    ratio: float | None = field(default=None)  # step / target_peak_step
-
-
-def _curve(steps: Sequence[int], values: Sequence[float]) -> list[tuple[int, float]]:
-    if len(steps) != len(values):
-        raise ValueError(f"a curve needs one value per step: {len(steps)} steps, "
-                         f"{len(values)} values")
-    if not len(steps):
-        raise ValueError("an empty curve has no peak")
-    points = sorted(zip((int(s) for s in steps), (float(v) for v in values), strict=True))
-    if len({s for s, _ in points}) < len(points):
-        raise ValueError(f"a curve has repeated steps: {sorted(s for s, _ in points)}")
-    return points
-
-
-def peak(steps: Sequence[int], values: Sequence[float]) -> tuple[int, float]:
-    """(step, value) of the curve's maximum; the earliest step on a tie."""
-    points = _curve(steps, values)
-    best = max(v for _, v in points)
-    return next(s for s, v in points if v == best), best
-
-
-def first_step_reaching(steps: Sequence[int], values: Sequence[float],
-                        target: float) -> int | None:
-    """The first step whose value is at least ``target`` (None if the curve never does)."""
-    return next((s for s, v in _curve(steps, values) if v >= target), None)
-
-
-def reach_peak(curve: str, steps: Sequence[int], values: Sequence[float], target: str,
-               target_steps: Sequence[int], target_values: Sequence[float]) -> Reach:
-    """The step at which ``curve`` first reaches ``target``'s peak, and that step as a
-    fraction of the step at which ``target`` itself got there (the paper: FlowVLA reaches
-    the no-CoT peak in about a third of the steps, a ratio of ~0.33)."""
-    peak_step, peak_value = peak(target_steps, target_values)
-    step = first_step_reaching(steps, values, peak_value)
-    return Reach(curve, target, peak_value, peak_step, step,
-                 None if step is None else step / peak_step)
-
-
-def records_summary(records: list[dict[str, Any]]) -> dict[str, list[str]]:
-    """The provenance of a set of records, each field's distinct values."""
-    keys = ("command", "git_sha", "train_git_sha", "data_hash", "version")
-    return {k: sorted({str(r.get(k)) for r in records}) for k in keys}
