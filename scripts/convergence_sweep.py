@@ -35,6 +35,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--eval-every", type=int, default=100,
                    help="evaluate a stage-2 checkpoint every N steps")
     p.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds")
+    p.add_argument("--modes", nargs="+", default=list(convergence.MODES),
+                   choices=list(convergence.MODES),
+                   help="the curves to run (one process per mode runs them side by side)")
     p.add_argument("--publish", metavar="LEADERBOARD",
                    help="also copy the records into LEADERBOARD/results and rebuild it "
                         "(convergence.md, .csv and .png there)")
@@ -60,7 +63,7 @@ def main(argv: list[str] | None = None) -> None:
     #    --eval-every steps), then evaluate each of those checkpoints
     for seed in args.seeds:
         for frac in args.fractions:
-            for mode in convergence.MODES:
+            for mode in args.modes:
                 cell = sweeps.Cell(mode, seed, frac)
                 stage2 = sweeps.train_cell(budget, cell, root, eval_every=args.eval_every)
                 for ckpt in sweeps.step_checkpoints(stage2, budget.steps(2), args.eval_every):
