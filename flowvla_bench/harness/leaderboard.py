@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from flowvla_bench.harness import convergence
 from flowvla_bench.harness.results import missing_provenance, read_records
 from flowvla_bench.harness.tables import (
     FEW,
@@ -300,15 +301,11 @@ def _selected(records: list[dict], keep: Callable[[dict], bool]) -> list[dict]:
 
 
 def _is_convergence(record: dict[str, Any]) -> bool:
-    from flowvla_bench.harness.convergence import SWEEP
-
-    return record.get("sweep") == SWEEP
+    return record.get("sweep") == convergence.SWEEP
 
 
 def render(records: list[dict]) -> dict[str, str]:
     """File name -> content, for every generated text file."""
-    from flowvla_bench.harness import convergence
-
     conv = [r for r in records if _is_convergence(r)]
     episodes = [{**r, "agent": row_agent(r)} for r in records
                 if r.get("kind", "episode") == "episode" and not _is_convergence(r)]
@@ -349,8 +346,6 @@ def build(root: Path) -> list[Path]:
         written.append(path)
     conv = [r for r in records if _is_convergence(r)]
     if conv:
-        from flowvla_bench.harness import convergence
-
         suites = ", ".join(sorted({r["suite"] for r in conv}))
         path = root / "convergence.png"
         path.write_bytes(convergence.plot(convergence.curves(conv),
