@@ -192,6 +192,7 @@ def plot(table: pd.DataFrame, title: str) -> bytes:
     curves_ = sorted({(s, f) for s, f in zip(mean["suite"], mean["data_fraction"],
                                              strict=True)}, key=lambda sf: (sf[0], -sf[1]))
     for ax, (metric, ylabel) in zip(axes, METRICS.items(), strict=True):
+        top = 0.0
         for i, (suite, frac) in enumerate(curves_):
             colour = colours[i % len(colours)]
             for mode, label in MODES.items():
@@ -210,9 +211,10 @@ def plot(table: pd.DataFrame, title: str) -> bytes:
                     std = c[f"{metric}_std"].fillna(0)
                     low, high = c[metric] - std, c[metric] + std
                 ax.fill_between(c["step"], 100 * low, 100 * high, color=colour, alpha=0.12)
+                top = max(top, float(high.max()))
         ax.set_xlabel("stage-2 training step")
         ax.set_ylabel(ylabel)
-        ax.set_ylim(-2, 102)
+        ax.set_ylim(-1, min(100.0, max(10.0, 115 * top)))  # low rates stay readable
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle(title, fontsize=9)
