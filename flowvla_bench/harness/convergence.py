@@ -166,10 +166,9 @@ def page(records: list[dict[str, Any]], header: str, provenance: str) -> tuple[s
              ""]
     lines += [f"Budget: {b}." for b in budgets] + ([""] if budgets else [])
     lines += ["## Curves", "", curve_table(table), "", "## Success: steps to the other's peak",
-              "", reach_table(peaks(table, "success")) if len(table) else
-              "not run: no pair of curves yet.", "", "## Grasp: steps to the other's peak", "",
-              reach_table(peaks(table, "grasp")) if len(table) else
-              "not run: no pair of curves yet.", "", provenance]
+              "", reach_table(peaks(table, "success")), "",
+              "## Grasp: steps to the other's peak", "", reach_table(peaks(table, "grasp")), "",
+              provenance]
     return "\n".join(lines) + "\n", table.to_csv(index=False, float_format="%.6g")
 
 
