@@ -47,8 +47,9 @@ def env_section(r: dict) -> list[str]:
                       "vs stock (CPU)"], rows), "",
              f"- Target: {t['what']}: **{t['ratio']:.1f}x** wall, {t['ratio_cpu']:.1f}x CPU "
              f"(goal {t['goal']:.0f}x): {_verdict(t['ratio'], t['goal'], True)} on wall time, "
-             f"{_verdict(t['ratio_cpu'], t['goal'], True)} on CPU time (the stricter, "
-             "contention-robust reading).",
+             f"{_verdict(t['ratio_cpu'], t['goal'], True)} on CPU time (all the "
+             "measuring process's threads, llvmpipe's render threads among them: where "
+             "CPU exceeds wall, the renderer ran on both cores; contention inflates it less).",
              f"- Physics only: {phys['cpu_ms_per_step']:.2f} ms CPU per step against "
              f"{by['raw_mj_step']['cpu_ms_per_step']:.2f} ms for raw `mj_step` on the same "
              f"model ({phys['cpu_ms_per_step'] / by['raw_mj_step']['cpu_ms_per_step']:.2f}x the "
