@@ -80,6 +80,19 @@ def test_a_finished_stage_is_not_trained_again_and_other_settings_are_refused(
         train_stage(b, Cell("no_cot", 1), 1, out)
 
 
+@pytest.mark.parametrize("script", ["ablation_sweep", "joint_sweep", "convergence_sweep"])
+def test_a_sweep_script_ends_bad_input_in_one_error_line_and_writes_nothing(script, tmp_path):
+    missing = tmp_path / "no-such-vq"
+    run = subprocess.run(
+        [sys.executable, str(REPO / "scripts" / f"{script}.py"), "--suite", SUITE,
+         "--data", str(tmp_path), "--vq", str(missing), "--out", str(tmp_path / "sweep")],
+        capture_output=True, text=True, cwd=tmp_path)
+    assert run.returncode == 2, run.stderr
+    assert run.stderr.strip().splitlines()[-1] == f"error: --vq {missing} does not exist"
+    assert "Traceback" not in run.stderr
+    assert not (tmp_path / "sweep").exists()
+
+
 def test_proprio_cells_share_stage_1_and_train_a_stage_2_of_their_own(synthetic, tmp_path):  # noqa: F811
     from flowvla_bench.harness.sweeps import train_cell
     from flowvla_bench.models.flowvla.model import load_checkpoint
