@@ -181,6 +181,8 @@ def simpler_md(df: pd.DataFrame, records: list[dict]) -> str:
         body = markdown_table(["agent", "suite", "task", "visual matching success",
                                "visual matching grasp", "variant aggregation success",
                                "variant aggregation grasp"], rows) + _few_note({**vm, **fac})
+        if any(c["few"] for c in fac.values()):
+            body += " A variant aggregation cell is marked when one of its factors is."
         if fac:
             frows = [[*k, format_cell(c), format_grasp(c)] for k, c in sorted(fac.items())]
             body += "\n\n### Variant aggregation, per factor\n\n" + markdown_table(
