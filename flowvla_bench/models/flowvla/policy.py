@@ -5,8 +5,8 @@ the same span functions as training. The ``BOS L`` prefix is run once per episod
 KV cache kept; each ``act`` crops the cache back to the prefix, runs the rest in one
 forward pass and decodes greedily token by token. By default (``decoder="lean"``) that
 runs through ``LeanLlama``: the checkpoint's own Llama weights in a static KV cache, about
-thirty torch ops a layer (HF's module stack costs ~3 ms a token in Python overhead here,
-``generate()`` more). ``decoder="hf"`` runs the HF module over ``past_key_values``;
+fifteen fused torch ops a layer (HF's module stack costs ~3 ms a token in Python overhead
+here, ``generate()`` more). ``decoder="hf"`` runs the HF module over ``past_key_values``;
 both pick the same tokens (``tests/test_flowvla_policy.py``). ``ActionOnly`` (an HF
 ``LogitsProcessor``, so ``generate()`` can use it too) allows only FAST tokens and
 ``<eoa>`` (not ``<eoa>`` first: a chunk has at least one token). The tokens are
@@ -95,11 +95,9 @@ class LeanLlama:
         signed = torch.cat([-sin[:, :half], sin[:, half:]], dim=-1)
         self.cos = torch.stack([cos, cos, torch.ones_like(cos)])  # (3, max_len, head_dim)
         self.sin = torch.stack([signed, signed, torch.zeros_like(sin)])
-        # a layer's keys and values side by side, so that one write stores both; the views
-        # are taken once, since each indexing op costs as much as a small matmul here
+        # a layer's keys and values side by side, so that one write stores both
         self.kv_cache = torch.zeros((len(self.layers), self.n_heads, 2, self.max_len,
                                      self.head_dim), dtype=self.embed.dtype)
-        self.kv_views = [(kv, kv[:, 0], kv[:, 1]) for kv in self.kv_cache]
         self.ff = self.layers[0][5].shape[0]
         self.scale = self.head_dim ** -0.5
 
@@ -110,26 +108,24 @@ class LeanLlama:
         if end > self.max_len:
             raise ValueError(f"context of {end} tokens exceeds max_positions {self.max_len}")
         h, d, nh, hd = self.n_heads, self.dim, self.n_heads, self.head_dim
-        # (n, d); one token is a slice, cheaper than building an index tensor
-        x = self.embed[ids[0]:ids[0] + 1] if n == 1 else self.embed[torch.tensor(ids)]
+        x = self.embed[torch.tensor(ids)]  # (n, d)
         cos, sin = self.cos[:, start:end], self.sin[:, start:end]
         mask = None
         if n > 1:  # causal within the new tokens; everything cached is visible
             mask = torch.ones(n, end, dtype=torch.bool).tril(start)
-        for (w_in, w_qkv, w_o, w_post, w_gu, w_down), (kv, k, v) in zip(
-                self.layers, self.kv_views, strict=True):
+        for i, (w_in, w_qkv, w_o, w_post, w_gu, w_down) in enumerate(self.layers):
             y = torch.nn.functional.rms_norm(x, (d,), w_in, self.eps)
             qkv = (y @ w_qkv).view(n, 3, nh, hd).permute(2, 1, 0, 3)  # (nh, 3, n, hd)
             qkv = qkv * cos + qkv[..., self.perm] * sin
-            kv[:, :, start:end] = qkv[:, 1:]
-            q, keys, values = qkv[:, 0], k[:, :end], v[:, :end]
+            cache = self.kv_cache[i]
+            cache[:, :, start:end] = qkv[:, 1:]
+            q, keys, values = qkv[:, 0], cache[:, 0, :end], cache[:, 1, :end]
             if n == 1:  # one query: plain softmax attention beats SDPA's CPU math path
                 att = torch.softmax((q @ keys.transpose(1, 2)) * self.scale, dim=-1) @ values
-                att = att.view(1, h * hd)  # (nh, 1, hd) is already in (1, nh * hd) order
             else:
                 att = torch.nn.functional.scaled_dot_product_attention(
-                    q, keys, values, attn_mask=mask).transpose(0, 1).reshape(n, h * hd)
-            x = x + att @ w_o
+                    q, keys, values, attn_mask=mask)
+            x = x + att.transpose(0, 1).reshape(n, h * hd) @ w_o
             y = torch.nn.functional.rms_norm(x, (d,), w_post, self.eps)
             gate, up = (y @ w_gu).split(self.ff, dim=-1)
             x = x + (torch.nn.functional.silu(gate) * up) @ w_down
