@@ -7,6 +7,7 @@ import importlib
 import logging
 import os
 import sys
+from collections.abc import Callable
 
 # Each layer adds its subcommands with ``add_commands(subparsers)``.
 COMMAND_MODULES: tuple[str, ...] = ("flowvla_bench.harness.commands", "flowvla_bench.data.commands",
@@ -65,6 +66,17 @@ def cmd_expert(args) -> None:
            args.out)
 
 
+def exit_on_bad_input(run: Callable[[], None]) -> None:
+    """Runs a command (this CLI's, or a script's ``main``): bad input, which raises
+    ``ValueError`` naming what is wrong, ends in one ``error:`` line and exit status 2
+    instead of a traceback. Nothing already written is touched."""
+    try:
+        run()
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from exc
+
+
 def main(argv: list[str] | None = None) -> None:
     logging.basicConfig(level=os.environ.get("FLOWVLA_LOG", "WARNING"))
     parser = argparse.ArgumentParser(prog="flowvla-bench", description=__doc__)
@@ -89,11 +101,7 @@ def main(argv: list[str] | None = None) -> None:
         importlib.import_module(module).add_commands(sub)
 
     args = parser.parse_args(argv)
-    try:
-        args.func(args)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        raise SystemExit(2) from exc
+    exit_on_bad_input(lambda: args.func(args))
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ import argparse
 import logging
 from pathlib import Path
 
+from flowvla_bench.cli import exit_on_bad_input
 from flowvla_bench.harness import sweeps
 from flowvla_bench.harness.leaderboard import load_results, render
 
@@ -67,4 +68,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    sweeps.run_script(main)
+    exit_on_bad_input(main)

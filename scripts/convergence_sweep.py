@@ -22,6 +22,7 @@ import argparse
 import logging
 from pathlib import Path
 
+from flowvla_bench.cli import exit_on_bad_input
 from flowvla_bench.harness import convergence, sweeps
 from flowvla_bench.harness.leaderboard import provenance_section
 from flowvla_bench.harness.results import read_records
@@ -91,4 +92,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    sweeps.run_script(main)
+    exit_on_bad_input(main)

@@ -28,6 +28,7 @@ import argparse
 import logging
 from pathlib import Path
 
+from flowvla_bench.cli import exit_on_bad_input
 from flowvla_bench.envs.variants import PROTOCOLS, protocols_variants
 from flowvla_bench.harness import sweeps
 from flowvla_bench.harness.leaderboard import LIBERO_SUITES
@@ -78,4 +79,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    sweeps.run_script(main)
+    exit_on_bad_input(main)

@@ -32,7 +32,7 @@ import logging
 import os
 import shlex
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -184,17 +184,6 @@ def budget_from_args(ns: argparse.Namespace) -> Budget:
                     precision=ns.precision)
     budget.check()
     return budget
-
-
-def run_script(main: Callable[[], None]) -> None:
-    """A sweep script's entry point: bad input, or a run folder made with other settings,
-    ends in one ``error:`` line and exit status 2, as ``flowvla-bench`` does, not in a
-    traceback. Nothing already trained or recorded is touched."""
-    try:
-        main()
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        raise SystemExit(2) from exc
 
 
 def command_line(argv: Sequence[str] | None = None) -> str:
