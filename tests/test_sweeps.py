@@ -93,6 +93,16 @@ def test_a_sweep_script_ends_bad_input_in_one_error_line_and_writes_nothing(scri
     assert not (tmp_path / "sweep").exists()
 
 
+def test_a_sweep_given_an_unknown_suite_names_the_valid_ones(tmp_path):
+    run = subprocess.run([sys.executable, str(REPO / "scripts" / "ablation_sweep.py"), "--suite",
+                          "libero_nope", "--out", str(tmp_path / "sweep")],
+                         capture_output=True, text=True, cwd=tmp_path)
+    assert run.returncode == 2, run.stderr
+    assert run.stderr.strip().splitlines()[-1].startswith(
+        "error: unknown suite 'libero_nope'; valid suites: libero_spatial,")
+    assert not (tmp_path / "sweep").exists()
+
+
 def test_proprio_cells_share_stage_1_and_train_a_stage_2_of_their_own(synthetic, tmp_path):  # noqa: F811
     from flowvla_bench.harness.sweeps import train_cell
     from flowvla_bench.models.flowvla.model import load_checkpoint

@@ -103,12 +103,13 @@ class Budget:
         from flowvla_bench.envs.suites import INIT_STATES_PER_TASK, get_suite
         from flowvla_bench.harness.runner import trial_states
 
+        suite = get_suite(self.suite)  # first: an unknown suite names the valid ones
         for flag, path in (*(("--data", d) for d in self.data_dirs), ("--vq", self.vq),
                            ("--fast", self.fast_dir)):
             if not Path(path).exists():
                 raise ValueError(f"{flag} {path} does not exist")
         trial_states(self.trials, self.trial_stride,
-                     getattr(get_suite(self.suite), "init_states_per_task", INIT_STATES_PER_TASK),
+                     getattr(suite, "init_states_per_task", INIT_STATES_PER_TASK),
                      self.suite)
         self.task_list()
 
