@@ -122,6 +122,29 @@ def test_unknown_suite_obs_mode_and_tessellation():
         TaskSuiteEnv(obs_mode="depth")
     with pytest.raises(ValueError, match=r"tessellation must be one of \('coarse', 'full'\)"):
         TaskSuiteEnv(tessellation="low")
+    for bad in ((), ("agentview", "agentview"), ("wrist",)):
+        with pytest.raises(ValueError, match=r"distinct names from \('agentview', 'eye_in_hand'\)"):
+            TaskSuiteEnv(cameras=bad)
+
+
+def test_only_the_requested_cameras_are_observed_and_they_match_both_cameras():
+    both = gym.make("FlowVLA/LiberoSpatial-T01-v0", camera_size=48)
+    one = gym.make("FlowVLA/LiberoSpatial-T01-v0", camera_size=48, cameras=["eye_in_hand"])
+    try:
+        assert set(one.observation_space.spaces) == {"eye_in_hand_rgb", "proprio"}
+        obs_both, _ = both.reset(options={"init_state": 2})
+        obs_one, _ = one.reset(options={"init_state": 2})
+        for _ in range(3):
+            assert set(obs_one) == {"eye_in_hand_rgb", "proprio"}
+            assert one.observation_space.contains(obs_one)
+            # two cameras drawn in two GL contexts give each camera's own pixels
+            assert np.array_equal(obs_one["eye_in_hand_rgb"], obs_both["eye_in_hand_rgb"])
+            assert np.array_equal(both.unwrapped._render("agentview"), obs_both["agentview_rgb"])
+            obs_both = both.step(np.full(7, 0.5))[0]
+            obs_one = one.step(np.full(7, 0.5))[0]
+    finally:
+        both.close()
+        one.close()
 
 
 def test_instability_ends_episode_with_reason(env):

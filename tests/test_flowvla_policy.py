@@ -29,6 +29,7 @@ def test_action_only_processor_leaves_only_action_tokens_and_eoa():
 
 def test_constrained_decoding_yields_action_tokens_and_valid_chunks(policy_ckpt):
     agent = FlowVLAPolicy(checkpoint=policy_ckpt, mode="full", max_action_tokens=40)
+    assert agent.cameras == ("agentview",)  # the env renders the wrist camera for nobody
     agent.reset("push the red square right", {})
     rng = np.random.default_rng(0)
     for _ in range(3):

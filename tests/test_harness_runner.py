@@ -63,6 +63,24 @@ class CrashAgent:
         return np.zeros((1, 7))
 
 
+class WristOnlyAgent:
+    """An rgb agent that reads only the wrist camera: the env renders nothing else."""
+
+    observation = "rgb"
+    cameras = ("eye_in_hand",)
+
+    def __init__(self, checkpoint=None):
+        pass
+
+    def reset(self, instruction, task_info):
+        pass
+
+    def act(self, obs):
+        assert set(obs) == {"eye_in_hand_rgb", "proprio"}, sorted(obs)
+        assert obs["eye_in_hand_rgb"].shape == (128, 128, 3)
+        return np.zeros((5, 7))
+
+
 def write_spec(path: Path, cls: str, **settings) -> Path:
     lines = [f'class = "{cls}"', "[settings]"]
     lines += [f"{k} = {json.dumps(v)}" for k, v in settings.items()]
@@ -195,3 +213,10 @@ def test_run_cli_refuses_more_strided_trials_than_the_suite_has_states(tmp_path,
     assert ("--trials must be >= 1 (with --trial-stride 3, at most 8: simpler_stack_block has "
             "24 fixed initial states), got 9") in capsys.readouterr().err
     assert not list(tmp_path.iterdir()), "nothing written"
+
+
+def test_an_rgb_agent_sees_only_the_cameras_it_reads(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(HERE))
+    spec = write_spec(tmp_path / "wrist.toml", f"{MODULE}:WristOnlyAgent")
+    records = run(config(str(spec), tmp_path / "out", trials=1, max_steps=12))
+    assert records[0]["failure_reason"] == "step limit 12 reached", records[0]["failure_reason"]

@@ -129,6 +129,8 @@ def test_bad_input_gets_clear_errors(mt10):
         MetaWorldEnv(tasks=["pick-pleace"])
     with pytest.raises(ValueError, match="init_state"):
         mt10.reset(options={"init_state": 50})
+    with pytest.raises(ValueError, match="distinct names from"):
+        MetaWorldEnv(cameras=("corner",))
 
 
 @pytest.mark.slow
@@ -137,3 +139,12 @@ def test_mt10_experts_succeed_mostly():
 
     results = evaluate_metaworld_experts(list(MT10_TASKS), 10, 2)
     assert np.mean([r["success"] for r in results]) >= 0.9
+
+
+def test_only_the_requested_cameras_are_rendered():
+    env = MetaWorldEnv(task="reach", camera_size=32, cameras=("agentview",))
+    try:
+        obs, _ = env.reset(options={"init_state": 0})
+        assert set(obs) == {"agentview_rgb", "proprio"} == set(env.observation_space.spaces)
+    finally:
+        env.close()

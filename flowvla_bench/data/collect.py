@@ -152,7 +152,8 @@ def _low_dim(env) -> list[np.ndarray]:
 def render_cameras(renderer) -> dict[str, np.ndarray]:
     from flowvla_bench.sim.scene import CAMERAS
 
-    return {key: renderer.render(CAMERAS[cam]) for key, cam in IMAGE_OBS.items()}
+    images = renderer.render_many([CAMERAS[cam] for cam in IMAGE_OBS.values()])
+    return dict(zip(IMAGE_OBS, images, strict=True))
 
 
 def render_from_states(env, renderer, states: np.ndarray) -> dict[str, np.ndarray]:

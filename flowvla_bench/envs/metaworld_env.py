@@ -25,6 +25,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from flowvla_bench.envs.cameras import CAMERA_NAMES, check_cameras
+
 logger = logging.getLogger(__name__)
 
 MAX_EPISODE_STEPS = 500  # Meta-World's max_path_length
@@ -141,6 +143,7 @@ class MetaWorldEnv(gym.Env):
         camera_size: height and width of both camera images.
         obs_mode: ``"rgb"`` (images and proprio) or ``"proprio"`` (no rendering).
         render_mode: ``None`` or ``"rgb_array"`` (the agentview image).
+        cameras: the cameras an ``rgb`` observation holds, as in ``TaskSuiteEnv``.
 
     ``reset(options={"task": i or name, "init_state": j})`` as in ``TaskSuiteEnv``.
     ``state_obs`` is Meta-World's own 39-number observation (goal included), which its
@@ -151,7 +154,8 @@ class MetaWorldEnv(gym.Env):
 
     def __init__(self, tasks: str | list[str] | tuple[str, ...] = "mt10",
                  task: int | str | None = None, camera_size: int = 128, obs_mode: str = "rgb",
-                 render_mode: str | None = None):
+                 render_mode: str | None = None, cameras: tuple[str, ...] = CAMERA_NAMES):
+        self.cameras = check_cameras(cameras)
         if obs_mode not in ("rgb", "proprio"):
             raise ValueError(f"obs_mode must be 'rgb' or 'proprio', got {obs_mode!r}")
         if render_mode not in (None, "rgb_array"):
@@ -168,7 +172,7 @@ class MetaWorldEnv(gym.Env):
         obs = {"proprio": spaces.Box(PROPRIO_LOW, -PROPRIO_LOW, dtype=np.float32)}
         if obs_mode == "rgb":
             img = spaces.Box(0, 255, (camera_size, camera_size, 3), dtype=np.uint8)
-            obs = {"agentview_rgb": img, "eye_in_hand_rgb": img, **obs}
+            obs = {**{f"{cam}_rgb": img for cam in self.cameras}, **obs}
         self.observation_space = spaces.Dict(obs)
         self.mw_env = None
         self.renderer: _Renderer | None = None
@@ -294,8 +298,7 @@ class MetaWorldEnv(gym.Env):
     def _observation(self) -> dict[str, np.ndarray]:
         obs = {"proprio": self.proprio()}
         if self.obs_mode == "rgb":
-            obs["agentview_rgb"] = self._render("agentview")
-            obs["eye_in_hand_rgb"] = self._render("eye_in_hand")
+            obs.update({f"{cam}_rgb": self._render(cam) for cam in self.cameras})
         return obs
 
     def proprio(self) -> np.ndarray:

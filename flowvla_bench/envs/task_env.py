@@ -12,6 +12,7 @@ from gymnasium import spaces
 from scipy.spatial.transform import Rotation
 
 from flowvla_bench.envs import variants
+from flowvla_bench.envs.cameras import CAMERA_NAMES, check_cameras
 from flowvla_bench.envs.suites import INIT_STATES_PER_TASK, Suite, bddl_file_suite, get_suite
 from flowvla_bench.sim.bddl import load_bddl
 from flowvla_bench.sim.episode_metrics import EpisodeMetrics
@@ -42,6 +43,9 @@ class TaskSuiteEnv(gym.Env):
         tessellation: ``"coarse"`` (fast, default) or ``"full"`` (MuJoCo's) tessellation of
             round geoms and box faces (``sim/rendering.py``).
         render_mode: ``None`` or ``"rgb_array"`` (the agentview image).
+        cameras: the cameras an ``rgb`` observation holds (``"agentview"``,
+            ``"eye_in_hand"``; default both), as ``<camera>_rgb``: a camera nobody reads
+            is not rendered.
         variant: domain-shift variant, e.g. ``"lighting=darker,camera=alt1"``
             (``envs/variants.py``); ``reset(options={"variant": ...})`` overrides it for
             one episode. ``None`` or ``""`` is the base scene.
@@ -60,7 +64,7 @@ class TaskSuiteEnv(gym.Env):
     def __init__(self, suite: str | Suite = "libero_spatial", task: int | str | None = None,
                  camera_size: int = 128, obs_mode: str = "rgb", robot_mesh: str = "lowpoly",
                  render_mode: str | None = None, variant: str | dict | None = None,
-                 tessellation: str = "coarse"):
+                 tessellation: str = "coarse", cameras: tuple[str, ...] = CAMERA_NAMES):
         check_tessellation(tessellation)  # now: the renderer is only made on first use
         if obs_mode not in ("rgb", "proprio"):
             raise ValueError(f"obs_mode must be 'rgb' or 'proprio', got {obs_mode!r}")
@@ -70,6 +74,7 @@ class TaskSuiteEnv(gym.Env):
         self.fixed_task = None if task is None else self.suite.task_index(task)
         self.camera_size, self.obs_mode, self.robot_mesh = camera_size, obs_mode, robot_mesh
         self.render_mode, self.tessellation = render_mode, tessellation
+        self.cameras = check_cameras(cameras)
         self.variant = variants.parse_variant(variant)
         self.active_variant = self.variant
         self.looks: variants.SceneLooks | None = None
@@ -79,7 +84,7 @@ class TaskSuiteEnv(gym.Env):
         obs = {"proprio": spaces.Box(PROPRIO_LOW, -PROPRIO_LOW, dtype=np.float32)}
         if obs_mode == "rgb":
             img = spaces.Box(0, 255, (camera_size, camera_size, 3), dtype=np.uint8)
-            obs = {"agentview_rgb": img, "eye_in_hand_rgb": img, **obs}
+            obs = {**{f"{cam}_rgb": img for cam in self.cameras}, **obs}
         self.observation_space = spaces.Dict(obs)
         self.scene: BDDLScene | None = None
         self.renderer: SceneRenderer | None = None
@@ -137,7 +142,7 @@ class TaskSuiteEnv(gym.Env):
         finally:
             scene.close()
 
-    def _render(self, camera: str) -> np.ndarray:
+    def _renderer(self) -> SceneRenderer:
         # The GL context is made on first use, not in __init__: a process that forks
         # workers (gymnasium's AsyncVectorEnv builds one env to read its spaces) must not
         # hold an EGL context, or the forked children hang.
@@ -146,7 +151,10 @@ class TaskSuiteEnv(gym.Env):
                 self.renderer = SceneRenderer(self.scene.mj_model, self.scene.mj_data,
                                               self.camera_size, self.camera_size,
                                               self.robot_mesh, tessellation=self.tessellation)
-        return self.renderer.render(CAMERAS[camera])
+        return self.renderer
+
+    def _render(self, camera: str) -> np.ndarray:
+        return self._renderer().render(CAMERAS[camera])
 
     # ----------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -232,8 +240,8 @@ class TaskSuiteEnv(gym.Env):
     def _observation(self) -> dict[str, np.ndarray]:
         obs = {"proprio": self.proprio()}
         if self.obs_mode == "rgb":
-            obs["agentview_rgb"] = self._render("agentview")
-            obs["eye_in_hand_rgb"] = self._render("eye_in_hand")
+            images = self._renderer().render_many([CAMERAS[cam] for cam in self.cameras])
+            obs.update({f"{cam}_rgb": image for cam, image in zip(self.cameras, images)})
         return obs
 
     def proprio(self) -> np.ndarray:

@@ -4,8 +4,10 @@ An agent is any object with
 
 - ``observation``: what it needs to see, ``"none"`` (no observation; the runner renders
   nothing), ``"proprio"`` (the env's proprio vector only), ``"rgb"`` (the env's full
-  ``Dict`` observation with both camera images) or ``"state"`` (a flat vector of proprio
+  ``Dict`` observation with the camera images) or ``"state"`` (a flat vector of proprio
   and object poses, ``flowvla_bench.envs.wrappers.StateObservation``);
+- optionally, for ``"rgb"`` agents, ``cameras``: the cameras it reads (``agentview``,
+  ``eye_in_hand``; default both). The others are not rendered;
 - ``reset(instruction, task_info)``, called once per episode after the no-op wait steps;
 - ``act(obs) -> np.ndarray`` of shape ``(n, 7)``, an action chunk (n >= 1). The runner
   executes the whole chunk (or until the episode ends), then calls ``act`` again with the

@@ -65,13 +65,17 @@ def step_limit(suite) -> int:
 
 
 def make_env(suite, task_index: int, variant: str | None, observation: str,
-             env_kwargs: dict[str, Any], max_steps: int) -> gym.Env:
+             env_kwargs: dict[str, Any], max_steps: int,
+             cameras: tuple[str, ...] | None = None) -> gym.Env:
     """The env an agent sees: images only for ``rgb`` agents (rendered at chunk
-    boundaries), a state vector for ``state`` agents, nothing rendered otherwise."""
+    boundaries, only the ``cameras`` it reads), a state vector for ``state`` agents,
+    nothing rendered otherwise."""
     from flowvla_bench.envs.wrappers import ObserveOnDemand, StateObservation
 
     kwargs = {"task": task_index, "obs_mode": "rgb" if observation == "rgb" else "proprio",
               "render_mode": "rgb_array", **env_kwargs}
+    if observation == "rgb" and cameras is not None:
+        kwargs["cameras"] = tuple(cameras)
     if variant is not None:
         kwargs["variant"] = variant
     wait = getattr(suite, "noop_wait_steps", NOOP_WAIT_STEPS)

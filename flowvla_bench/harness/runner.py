@@ -142,7 +142,8 @@ class EpisodeWorker:
             self.close()
             try:
                 self.env = make_env(suite, job.task_index, job.variant, self.agent.observation,
-                                    self.spec.env_kwargs(), job.max_steps)
+                                    self.spec.env_kwargs(), job.max_steps,
+                                    getattr(self.agent, "cameras", None))
             except Exception as exc:
                 raise WorkerFatal(f"cannot make the env for {key}: "
                                   f"{type(exc).__name__}: {exc}") from exc

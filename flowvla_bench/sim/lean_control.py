@@ -34,12 +34,15 @@ class LeanArmControl:
         self.osc = robot.part_controllers["right"]
         self.grip = robot.part_controllers["right_gripper"]
         self.m, self.d = env.sim.model._model, env.sim.data._data
-        osc = self.osc
+        osc, grip = self.osc, self.grip
         self.ref_id = env.sim.model.site_name2id(osc.ref_name)
         self.center_id = env.sim.model.site_name2id(f"{osc.naming_prefix}{osc.part_name}_center")
         self.nv = self.m.nv
-        self.qpos_index, self.qvel_index = osc.qpos_index, osc.qvel_index
-        grip = self.grip
+        # robosuite indexes with lists; a slice over the same range copies the same values
+        self.qpos_index, self.qvel_index = _as_slice(osc.qpos_index), _as_slice(osc.qvel_index)
+        self.grip_qpos, self.grip_qvel = _as_slice(grip.qpos_index), _as_slice(grip.qvel_index)
+        self.jacp, self.jacr = np.zeros((3, self.nv)), np.zeros((3, self.nv))
+        self.full_mass = np.zeros((self.nv, self.nv))
         ctrl_range = np.stack([grip.actuator_min, grip.actuator_max], axis=-1)
         self.grip_bias = 0.5 * (ctrl_range[:, 1] + ctrl_range[:, 0])
         self.grip_weight = 0.5 * (ctrl_range[:, 1] - ctrl_range[:, 0])
@@ -48,7 +51,7 @@ class LeanArmControl:
         for name, controller in robot.composite_controller.part_controllers.items():
             if robot._enabled_parts.get(name, False):
                 idx = robot._ref_actuators_indexes_dict[name]
-                self.parts.append((controller, idx, ctrlrange[idx, 0], ctrlrange[idx, 1]))
+                self.parts.append((controller, _as_slice(idx), ctrlrange[idx, 0], ctrlrange[idx, 1]))
 
     def serves(self, env) -> bool:
         """Still bound to ``env``'s current controllers and simulator data."""
@@ -65,58 +68,68 @@ class LeanArmControl:
         if set(parts) != {"right", "right_gripper"}:
             return False
         osc, grip = parts["right"], parts["right_gripper"]
+        m = env.sim.model._model
+        center = env.sim.model.site_name2id(f"{osc.naming_prefix}{osc.part_name}_center")
         return (type(osc) is OperationalSpaceController and type(grip) is SimpleGripController
                 and type(robot.composite_controller).__name__ == "CompositeController"
                 and type(robot).__name__ == "FixedBaseRobot"
+                and m.body_weldid[m.site_bodyid[center]] == 0  # the base is welded to the world
                 and osc.impedance_mode == "fixed" and osc.input_type == "delta"
                 and osc.input_ref_frame == "base" and osc.interpolator_pos is None
                 and osc.interpolator_ori is None and osc.num_ref_sites == 1
                 and osc.lite_physics and grip.interpolator is None and grip.use_action_scaling
                 and grip.goal_qvel is not None)
 
-    def _jac_vel(self, site: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(jacp, jacr, xvelp, xvelr) of a site, as robosuite's ``get_site_*`` give them."""
-        jacp = np.zeros((3, self.nv))
-        jacr = np.zeros((3, self.nv))
-        mujoco.mj_jacSite(self.m, self.d, jacp, jacr, site)
-        qvel = self.d.qvel
-        return jacp, jacr, np.dot(jacp, qvel), np.dot(jacr, qvel)
+    def new_goal(self) -> None:
+        """After robosuite's policy step: what stays fixed until the next one.
 
-    def substep(self) -> None:
-        """One non-policy control substep: writes ``ctrl`` (and the controllers' state)."""
+        The base is welded to the world, so its frame has the same bits on every substep
+        and its velocity is exactly zero; the goal changes only at policy steps. Everything
+        below is what robosuite recomputes on each substep from those unchanged inputs.
+        """
         d, osc = self.d, self.osc
-        # CompositeController.update_state (run twice by robosuite, with the same values)
+        # CompositeController.update_state (run twice per substep by robosuite, same values)
         origin_pos = d.site_xpos[self.center_id].copy()
         origin_ori = d.site_xmat[self.center_id].reshape([3, 3]).copy()
         osc.origin_pos, osc.origin_ori = origin_pos, origin_ori
+        # OperationalSpaceController.run_controller, input_ref_frame "base"
+        self.desired_world_pos = origin_pos + np.dot(origin_ori, osc.goal_pos)
+        self.desired_world_ori = np.dot(origin_ori, osc.goal_ori)
+        self.kp_pos, self.kp_ori = osc.kp[0:3], osc.kp[3:6]
+        self.kd_pos, self.kd_ori = osc.kd[0:3], osc.kd[3:6]
+        # SimpleGripController.run_controller: a function of its goal alone
+        self.grip_vels = self.grip_bias + self.grip_weight * np.array(self.grip.goal_qvel)
+
+    def substep(self) -> None:
+        """One non-policy control substep: writes ``ctrl`` (and the controllers' state)."""
+        d, m, osc = self.d, self.m, self.osc
         # OperationalSpaceController.update (new_update is set after every run); copies
         # that robosuite makes and never writes through are left out (same values)
-        ref = self.ref_id
-        jacp, jacr, xvelp, xvelr = self._jac_vel(ref)
+        ref, jacp, jacr = self.ref_id, self.jacp, self.jacr
+        mujoco.mj_jacSite(m, d, jacp, jacr, ref)
+        qvel = d.qvel
+        xvelp, xvelr = np.dot(jacp, qvel), np.dot(jacr, qvel)
         osc.ref_pos[:] = d.site_xpos[ref]
         osc.ref_ori_mat[:, :] = d.site_xmat[ref].reshape([3, 3])
         osc.ref_pos_vel[:] = xvelp
         osc.ref_ori_vel[:] = xvelr
-        osc.J_pos[:, :] = jacp[:, self.qvel_index]
-        osc.J_ori[:, :] = jacr[:, self.qvel_index]
-        osc.J_full[:, :] = np.vstack([osc.J_pos, osc.J_ori])
-        osc.joint_pos = d.qpos[self.qpos_index]
-        osc.joint_vel = d.qvel[self.qvel_index]
-        mass_matrix = np.ndarray(shape=(self.nv, self.nv), dtype=np.float64, order="C")
-        mujoco.mj_fullM(self.m, mass_matrix, d.qM)
-        osc.mass_matrix = mass_matrix[self.qvel_index, :][:, self.qvel_index]
-        # OperationalSpaceController.run_controller
-        desired_world_pos = origin_pos + np.dot(origin_ori, osc.goal_pos)
-        desired_world_ori = np.dot(origin_ori, osc.goal_ori)
-        ori_error = orientation_error(desired_world_ori, osc.ref_ori_mat)
-        position_error = desired_world_pos - osc.ref_pos
-        _, _, base_pos_vel, base_ori_vel = self._jac_vel(self.center_id)
-        vel_pos_error = -(osc.ref_pos_vel - base_pos_vel)
-        desired_force = np.multiply(position_error, osc.kp[0:3]) + np.multiply(
-            vel_pos_error, osc.kd[0:3])
-        vel_ori_error = -(osc.ref_ori_vel - base_ori_vel)
-        desired_torque = np.multiply(ori_error, osc.kp[3:6]) + np.multiply(
-            vel_ori_error, osc.kd[3:6])
+        arm = self.qvel_index
+        osc.J_pos[:, :] = jacp[:, arm]
+        osc.J_ori[:, :] = jacr[:, arm]
+        osc.J_full[:3] = osc.J_pos
+        osc.J_full[3:] = osc.J_ori
+        osc.joint_pos = d.qpos[self.qpos_index].copy()
+        osc.joint_vel = qvel[arm].copy()
+        mujoco.mj_fullM(m, self.full_mass, d.qM)
+        # robosuite's m[idx, :][:, idx] comes out Fortran-ordered, and numba's BLAS calls
+        # sum in another order for another layout: keep the layout, not just the values
+        osc.mass_matrix = self.full_mass[arm][:, arm].copy(order="F")
+        # OperationalSpaceController.run_controller. The base's velocity is exactly zero, and
+        # -(v - 0.0) has the bits of -v
+        ori_error = orientation_error(self.desired_world_ori, osc.ref_ori_mat)
+        position_error = self.desired_world_pos - osc.ref_pos
+        desired_force = np.multiply(position_error, self.kp_pos) + np.multiply(-xvelp, self.kd_pos)
+        desired_torque = np.multiply(ori_error, self.kp_ori) + np.multiply(-xvelr, self.kd_ori)
         lambda_full, lambda_pos, lambda_ori, nullspace_matrix = opspace_matrices(
             osc.mass_matrix, osc.J_full, osc.J_pos, osc.J_ori)
         if osc.uncoupling:
@@ -124,17 +137,27 @@ class LeanArmControl:
                                                np.dot(lambda_ori, desired_torque)])
         else:
             decoupled_wrench = np.dot(lambda_full, np.concatenate([desired_force, desired_torque]))
-        osc.torques = np.dot(osc.J_full.T, decoupled_wrench) + d.qfrc_bias[self.qvel_index]
-        osc.torques += nullspace_torques(osc.mass_matrix, nullspace_matrix, osc.initial_joint,
-                                         osc.joint_pos, osc.joint_vel)
+        torques = np.dot(osc.J_full.T, decoupled_wrench) + d.qfrc_bias[arm]
+        torques += nullspace_torques(osc.mass_matrix, nullspace_matrix, osc.initial_joint,
+                                     osc.joint_pos, osc.joint_vel)
+        osc.torques = torques
         osc.new_update = True
-        # FixedBaseRobot.control: each enabled part's action, clipped to its ctrlrange
-        # SimpleGripController.run_controller: a function of its goal alone
         grip = self.grip
-        grip.joint_pos = d.qpos[grip.qpos_index]
-        grip.joint_vel = d.qvel[grip.qvel_index]
-        grip.vels = self.grip_bias + self.grip_weight * np.array(grip.goal_qvel)
+        grip.joint_pos = d.qpos[self.grip_qpos].copy()
+        grip.joint_vel = qvel[self.grip_qvel].copy()
+        grip.vels = self.grip_vels
         # FixedBaseRobot.control: each enabled part's action, clipped to its ctrlrange
+        # (the clip ufunc itself: np.clip's arithmetic without its Python wrapper)
         for controller, idx, low, high in self.parts:
-            applied = osc.torques if controller is osc else grip.vels
-            d.ctrl[idx] = np.clip(applied, low, high)
+            d.ctrl[idx] = _clip(torques if controller is osc else self.grip_vels, low, high)
+
+
+_clip = np.core.umath.clip
+
+
+def _as_slice(index) -> slice | list:
+    """A slice over ``index`` where it is a run of consecutive integers, else ``index``."""
+    index = [int(i) for i in index]
+    if index and index == list(range(index[0], index[0] + len(index))):
+        return slice(index[0], index[0] + len(index))
+    return index

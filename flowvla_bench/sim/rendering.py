@@ -98,17 +98,12 @@ class SceneRenderer:
         if robot_mesh == "lowpoly":
             use_lowpoly_robot(model)
         self.model, self.data = model, data
-        try:
-            self._renderer = mujoco.Renderer(model, height=height, width=width)
-        except Exception as exc:  # GL context creation fails in many ways; name the fix
-            backend = os.environ.get("MUJOCO_GL", "?")
-            raise RuntimeError(
-                f"could not create a {backend} OpenGL context ({exc}). Install "
-                f"{GL_PACKAGES.get(backend, 'a headless GL library')} or set MUJOCO_GL=osmesa "
-                f"with {GL_PACKAGES['osmesa']} installed"
-            ) from exc
-        # Free the GL context before interpreter teardown, or EGL prints a traceback at exit.
-        self._finalizer = weakref.finalize(self, self._renderer.close)
+        self._size = (height, width)
+        # One GL context per camera drawn in one call (``render_many``), made on first use
+        self._contexts: list[mujoco.Renderer] = []
+        # Free the GL contexts before interpreter teardown, or EGL prints a traceback at exit.
+        self._finalizer = weakref.finalize(self, _close_all, self._contexts)
+        self._renderer = self._context(0)
         self._option = mujoco.MjvOption()
         self._option.geomgroup[:] = 0
         self._option.geomgroup[VISUAL_GROUP] = 1
@@ -143,22 +138,60 @@ class SceneRenderer:
     def width(self) -> int:
         return self._renderer.width
 
-    def _update(self, camera: str) -> None:
+    def _context(self, slot: int) -> mujoco.Renderer:
+        while len(self._contexts) <= slot:
+            try:
+                self._contexts.append(mujoco.Renderer(self.model, *self._size))
+            except Exception as exc:  # GL context creation fails in many ways; name the fix
+                backend = os.environ.get("MUJOCO_GL", "?")
+                raise RuntimeError(
+                    f"could not create a {backend} OpenGL context ({exc}). Install "
+                    f"{GL_PACKAGES.get(backend, 'a headless GL library')} or set "
+                    f"MUJOCO_GL=osmesa with {GL_PACKAGES['osmesa']} installed"
+                ) from exc
+        return self._contexts[slot]
+
+    def _update(self, camera: str, renderer: mujoco.Renderer | None = None) -> None:
+        renderer = renderer or self._renderer
         # geom_group is read by mjv_updateScene only (never by physics): hide the geoms
         # outside the frustum while the scene is built, then put the groups back
         outside = self._outside(camera) if self.cull else np.zeros(0, dtype=np.int64)
         groups = self.model.geom_group[outside].copy()
         self.model.geom_group[outside] = HIDDEN_GROUP
         try:
-            self._renderer.update_scene(self.data, camera=camera, scene_option=self._option)
+            renderer.update_scene(self.data, camera=camera, scene_option=self._option)
         finally:
             self.model.geom_group[outside] = groups
-        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = self._reflections
-        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = self._reflections
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
 
     def render(self, camera: str) -> np.ndarray:
         self._update(camera)
         return self._renderer.render().copy()
+
+    def render_many(self, cameras: list[str]) -> list[np.ndarray]:
+        """The images of several cameras, the same pixels as ``render`` of each.
+
+        Each camera draws in its own GL context, and all are drawn before any is read back:
+        llvmpipe rasterises a context's frame on its worker threads once the next context
+        is made current, while this thread already builds the next camera's frame. One
+        context drawing both into one framebuffer side by side would be cheaper still, but
+        llvmpipe's rasteriser is not exact under a shifted viewport.
+        """
+        if len(cameras) == 1:
+            return [self.render(cameras[0])]
+        contexts = [self._context(slot) for slot in range(len(cameras))]
+        for renderer, camera in zip(contexts, cameras, strict=True):
+            self._update(camera, renderer)
+            renderer._gl_context.make_current()
+            mujoco.mjr_render(renderer._rect, renderer._scene, renderer._mjr_context)
+        images = []
+        for renderer in contexts:
+            renderer._gl_context.make_current()
+            image = np.empty((*self._size, 3), dtype=np.uint8)
+            mujoco.mjr_readPixels(image, None, renderer._rect, renderer._mjr_context)
+            images.append(np.flipud(image).copy())
+        return images
 
     def render_depth_and_bodies(self, camera: str) -> tuple[np.ndarray, np.ndarray]:
         """Metric depth and the body drawn at each pixel, upright like ``render``.
@@ -189,3 +222,8 @@ class SceneRenderer:
 
     def close(self) -> None:
         self._finalizer()
+
+
+def _close_all(contexts: list[mujoco.Renderer]) -> None:
+    for renderer in contexts:
+        renderer.close()

@@ -168,6 +168,8 @@ class BDDLScene(ManipulationEnv):
                 lean = self._lean
                 if lean is None or not lean.serves(self):
                     self._lean = LeanArmControl(self) if LeanArmControl.supports(self) else None
+                if self._lean is not None:
+                    self._lean.new_goal()
         else:
             self._lean.substep()
 

@@ -56,6 +56,7 @@ class BaselinePolicy:
                 self.cfg.train_timesteps:
             raise ValueError(f"inference_steps must be in 1..{self.cfg.train_timesteps}, "
                              f"got {inference_steps}")
+        self.cameras = ("agentview", "eye_in_hand") if self.cfg.wrist else ("agentview",)
         self.actions = Normaliser.from_dict(self.meta["action_stats"])
         self.proprio = Normaliser.from_dict(self.meta["proprio_stats"])
         self.instructions = list(self.meta["instructions"])

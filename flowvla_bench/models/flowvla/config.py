@@ -13,9 +13,10 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
+from flowvla_bench.envs.cameras import CAMERA_NAMES
+
 MODES = ("full", "no_cot", "no_flow_loss", "grouped")
 STAGES = (1, 2)
-CAMERAS = ("agentview", "eye_in_hand")
 
 
 @dataclass(frozen=True)
@@ -51,8 +52,8 @@ class FlowVLAConfig:
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"unknown mode {self.mode!r}; valid: {', '.join(MODES)}")
-        if self.camera not in CAMERAS:
-            raise ValueError(f"unknown camera {self.camera!r}; valid: {', '.join(CAMERAS)}")
+        if self.camera not in CAMERA_NAMES:
+            raise ValueError(f"unknown camera {self.camera!r}; valid: {', '.join(CAMERA_NAMES)}")
         if self.keyframes_per_sample < 2:
             raise ValueError("keyframes_per_sample must be >= 2 (v0 and at least one "
                              f"predicted frame), got {self.keyframes_per_sample}")

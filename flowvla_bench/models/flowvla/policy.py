@@ -164,6 +164,8 @@ class FlowVLAPolicy:
                 self.fast.vocab_size != self.vocab.fast_vocab_size:
             raise CheckpointError(f"{checkpoint}: tokenizer sizes do not match the vocabulary")
         self.proprio_range = (np.asarray(meta["proprio_q01"]), np.asarray(meta["proprio_q99"]))
+        self.cameras = (self.cfg.camera, *(("eye_in_hand",) if self.cfg.wrist and
+                                           self.cfg.camera != "eye_in_hand" else ()))
         self.execute = execute or self.fast.chunk
         if not 1 <= self.execute <= self.fast.chunk:
             raise ValueError(f"execute must be in 1..{self.fast.chunk}, got {execute}")
