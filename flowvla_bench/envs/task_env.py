@@ -241,7 +241,7 @@ class TaskSuiteEnv(gym.Env):
         obs = {"proprio": self.proprio()}
         if self.obs_mode == "rgb":
             images = self._renderer().render_many([CAMERAS[cam] for cam in self.cameras])
-            obs.update({f"{cam}_rgb": image for cam, image in zip(self.cameras, images)})
+            obs.update(zip((f"{cam}_rgb" for cam in self.cameras), images, strict=True))
         return obs
 
     def proprio(self) -> np.ndarray:

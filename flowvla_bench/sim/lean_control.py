@@ -51,7 +51,8 @@ class LeanArmControl:
         for name, controller in robot.composite_controller.part_controllers.items():
             if robot._enabled_parts.get(name, False):
                 idx = robot._ref_actuators_indexes_dict[name]
-                self.parts.append((controller, _as_slice(idx), ctrlrange[idx, 0], ctrlrange[idx, 1]))
+                self.parts.append((controller, _as_slice(idx), ctrlrange[idx, 0],
+                                   ctrlrange[idx, 1]))
 
     def serves(self, env) -> bool:
         """Still bound to ``env``'s current controllers and simulator data."""
