@@ -2,8 +2,9 @@
 
 Stock robosuite ``Lift`` (Panda, OSC_POSE, 20 Hz, ``hard_reset=False``) with two 128x128
 cameras against our LIBERO-style env with both cameras rendered every step: the default
-(low-poly robot, coarse tessellation), MuJoCo's own tessellation, and the full robot
-meshes (with MuJoCo's tessellation, the render path of before); then physics alone: ours,
+(the robot drawn as its collision hulls, coarse tessellation), its collision meshes, MuJoCo's
+own tessellation, and the full robot meshes (with MuJoCo's tessellation, the render path of
+before); then physics alone: ours,
 ours through robosuite's own controller and observable path, stock ``Lift``, and raw
 ``mujoco.mj_step`` on our model (25 substeps per step: the limit). Each case runs in a fresh process
 (robosuite's EGL context and ``mujoco.Renderer``'s do not mix), ``--rounds`` times
@@ -25,8 +26,9 @@ import numpy as np
 STOCK = "stock robosuite Lift, 2 cameras"
 CASES = {
     STOCK: "stock_cams",
-    "ours, 2 cameras (low-poly robot, coarse tessellation: default)": "ours_lowpoly",
-    "ours, 2 cameras (low-poly robot, MuJoCo's tessellation)": "ours_fine",
+    "ours, 2 cameras (robot as its collision hulls, coarse tessellation: default)": "ours_hull",
+    "ours, 2 cameras (robot as its collision meshes, coarse tessellation)": "ours_lowpoly",
+    "ours, 2 cameras (robot as its collision meshes, MuJoCo's tessellation)": "ours_fine",
     "ours, 2 cameras (full robot meshes, MuJoCo's tessellation)": "ours_full",
     "stock robosuite Lift, no cameras": "stock_physics",
     "ours, no cameras, robosuite's control path": "ours_physics_robosuite",
@@ -45,7 +47,7 @@ def _stock(size: int, cameras: bool):
     return env
 
 
-def _ours(size: int, obs_mode: str, robot_mesh: str = "lowpoly", robosuite_path=False,
+def _ours(size: int, obs_mode: str, robot_mesh: str = "hull", robosuite_path=False,
           tessellation: str = "coarse"):
     from flowvla_bench.envs.task_env import TaskSuiteEnv
 
@@ -67,10 +69,12 @@ def measure(case: str, size: int, steps: int) -> dict:
         env = _stock(size, True)
     elif case == "stock_physics":
         env = _stock(size, False)
-    elif case == "ours_lowpoly":
+    elif case == "ours_hull":
         env = _ours(size, "rgb")
+    elif case == "ours_lowpoly":
+        env = _ours(size, "rgb", "lowpoly")
     elif case == "ours_fine":
-        env = _ours(size, "rgb", tessellation="full")
+        env = _ours(size, "rgb", "lowpoly", tessellation="full")
     elif case == "ours_full":
         env = _ours(size, "rgb", "full", tessellation="full")
     else:
@@ -78,10 +82,13 @@ def measure(case: str, size: int, steps: int) -> dict:
     actions = iter(np.random.default_rng(0).uniform(-0.3, 0.3, (steps + 20, 7)))
     wall, cpu = timed(lambda: env.step(next(actions)), steps, warmup=10)
     out = {"steps": steps, "ms_per_step": wall * 1e3, "cpu_ms_per_step": cpu * 1e3}
-    if case == "ours_lowpoly":  # what one camera costs, alone
-        for cam in ("agentview", "robot0_eye_in_hand"):
+    if case == "ours_hull":  # what each camera costs alone, and both drawn together
+        cams = ["agentview", "robot0_eye_in_hand"]
+        for cam in cams:
             w, c = timed(lambda cam=cam: env.renderer.render(cam), 40, warmup=3)
             out[f"render_{cam}_ms"], out[f"render_{cam}_cpu_ms"] = w * 1e3, c * 1e3
+        w, c = timed(lambda: env.renderer.render_many(cams), 40, warmup=3)
+        out["render_both_ms"], out["render_both_cpu_ms"] = w * 1e3, c * 1e3
     if case == "ours_physics":  # the limit: raw mj_step on the same model, same substeps
         m, d = env.scene.mj_model, env.scene.mj_data
         substeps = int(round(env.scene.control_timestep / env.scene.model_timestep))
@@ -131,7 +138,7 @@ def main() -> None:
                  "cpu_ms_per_step": phys["raw_mj_step_cpu_ms"],
                  "vs_stock": stock / phys["raw_mj_step_ms"],
                  "vs_stock_cpu": stock_cpu / phys["raw_mj_step_cpu_ms"]})
-    low = best["ours_lowpoly"]
+    low = best["ours_hull"]
     record = {"machine": info, "size": args.size, "rounds": args.rounds, "rows": rows,
               "runs": runs,
               "render_ms": {k: v for k, v in low.items() if k.startswith("render_")},

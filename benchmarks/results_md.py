@@ -38,9 +38,13 @@ def env_section(r: dict) -> list[str]:
              f"{x['cpu_ms_per_step']:.2f}", f"{x['vs_stock']:.2f}x", f"{x['vs_stock_cpu']:.2f}x"]
             for x in r["rows"]]
     by = {x["case"]: x for x in r["rows"]}
-    low, phys = by["ours_lowpoly"], by["ours_physics"]
-    rend = r["render_ms"]
-    cams = sum(v for k, v in rend.items() if k.endswith("_cpu_ms"))
+    low, phys = by.get("ours_hull", by.get("ours_lowpoly")), by["ours_physics"]
+    rend = dict(r["render_ms"])
+    both = rend.pop("render_both_cpu_ms", None)
+    rend.pop("render_both_ms", None)
+    alone = sum(v for k, v in rend.items() if k.endswith("_cpu_ms"))
+    cams = f"{alone:.2f}" if both is None else (
+        f"{both:.2f} drawn together, {alone:.2f} one by one")
     lines = [f"## Environment throughput (`env_throughput.py`, {r['size']}² cameras)", "",
              _machine(r["machine"]), "",
              *_table(["env", "steps/s", "ms/step (wall)", "ms/step (CPU)", "vs stock (wall)",
@@ -56,7 +60,7 @@ def env_section(r: dict) -> list[str]:
              f"limit); robosuite's own controller path costs "
              f"{by['ours_physics_robosuite']['cpu_ms_per_step']:.2f} ms.",
              f"- Where a camera step goes (CPU ms): physics {phys['cpu_ms_per_step']:.2f}, "
-             f"both renders {cams:.2f} (" + ", ".join(
+             f"both renders {cams} (" + ", ".join(
                  f"{k[7:-7]} {v:.2f}" for k, v in rend.items() if k.endswith("_cpu_ms"))
              + f"); measured total {low['cpu_ms_per_step']:.2f}.", ""]
     return lines

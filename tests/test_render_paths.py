@@ -59,8 +59,10 @@ def test_lean_control_and_skipped_observables_keep_physics_and_observations_iden
     assert np.ptp([q[7] for q, _, _ in lean]) > 0.01
 
 
-def test_fast_and_full_robot_meshes_keep_physics_identical_and_masks_agree_off_robot(actions):
-    env_low = TaskSuiteEnv(suite="libero_spatial", task=0, camera_size=64, robot_mesh="lowpoly")
+@pytest.mark.parametrize("fast", ["hull", "lowpoly"])
+def test_fast_and_full_robot_meshes_keep_physics_identical_and_masks_agree_off_robot(actions,
+                                                                                      fast):
+    env_low = TaskSuiteEnv(suite="libero_spatial", task=0, camera_size=64, robot_mesh=fast)
     env_full = TaskSuiteEnv(suite="libero_spatial", task=0, camera_size=64, robot_mesh="full")
     try:
         for env in (env_low, env_full):
@@ -154,4 +156,32 @@ def test_coarse_tessellation_keeps_physics_and_masks_and_images_close(actions):
         assert checked >= 8
     finally:
         for env in (coarse, full, unrendered):
+            env.close()
+
+
+def test_hull_path_draws_only_panda_link1_differently_from_the_collision_meshes(actions):
+    """``robot_mesh="hull"`` swaps in a convex hull only where it has fewer triangles: on the
+    Panda, link 1 alone. Every pixel off that link is the collision-mesh path's."""
+    envs = {mesh: TaskSuiteEnv(suite="libero_spatial", task=0, camera_size=128, robot_mesh=mesh)
+            for mesh in ("hull", "lowpoly")}
+    try:
+        model = envs["hull"].scene.mj_model
+        for env in envs.values():
+            env.reset(options={"init_state": 1})
+        link1 = model.body("robot0_link1").id
+        for i, a in enumerate(actions[:40]):
+            obs = {mesh: env.step(a)[0] for mesh, env in envs.items()}
+            if i % 10:
+                continue
+            hulls = envs["hull"].renderer._hulls
+            assert {model.geom_bodyid[g] for g in hulls} == {link1}
+            for key, cam in (("agentview_rgb", "agentview"),
+                             ("eye_in_hand_rgb", "robot0_eye_in_hand")):
+                on_link1 = np.zeros(obs["hull"][key].shape[:2], dtype=bool)
+                for env in envs.values():
+                    on_link1 |= env.renderer.render_depth_and_bodies(cam)[1] == link1
+                differ = (obs["hull"][key] != obs["lowpoly"][key]).any(-1)
+                assert not (differ & ~on_link1).any(), f"{cam}, step {i}: off link 1"
+    finally:
+        for env in envs.values():
             env.close()

@@ -63,7 +63,7 @@ class CollectConfig:
     keyframe_every: int = 10
     all_frames: bool = False
     camera_size: int = 128
-    robot_mesh: str = "lowpoly"
+    robot_mesh: str = "hull"
     tessellation: str = "coarse"
     tasks: tuple[int, ...] | None = None
     # Render both cameras at every step while stepping, instead of re-rendering from states

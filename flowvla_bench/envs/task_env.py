@@ -21,7 +21,7 @@ from flowvla_bench.sim.init_states import (
     load_init_states,
     save_init_states,
 )
-from flowvla_bench.sim.rendering import SceneRenderer, check_tessellation
+from flowvla_bench.sim.rendering import SceneRenderer, check_robot_mesh, check_tessellation
 from flowvla_bench.sim.scene import CAMERAS, BDDLScene
 
 logger = logging.getLogger(__name__)
@@ -39,7 +39,9 @@ class TaskSuiteEnv(gym.Env):
         task: fix one task (index or name); ``None`` lets ``reset`` choose.
         camera_size: height and width of both camera images.
         obs_mode: ``"rgb"`` (images and proprio) or ``"proprio"`` (no rendering at all).
-        robot_mesh: ``"lowpoly"`` (fast, default) or ``"full"`` robot visual meshes.
+        robot_mesh: how the robot is drawn (``sim/rendering.py``): ``"hull"`` (its collision
+            shapes, the fastest, default), ``"lowpoly"`` (its collision meshes) or ``"full"``
+            (its visual meshes).
         tessellation: ``"coarse"`` (fast, default) or ``"full"`` (MuJoCo's) tessellation of
             round geoms and box faces (``sim/rendering.py``).
         render_mode: ``None`` or ``"rgb_array"`` (the agentview image).
@@ -62,10 +64,11 @@ class TaskSuiteEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     def __init__(self, suite: str | Suite = "libero_spatial", task: int | str | None = None,
-                 camera_size: int = 128, obs_mode: str = "rgb", robot_mesh: str = "lowpoly",
+                 camera_size: int = 128, obs_mode: str = "rgb", robot_mesh: str = "hull",
                  render_mode: str | None = None, variant: str | dict | None = None,
                  tessellation: str = "coarse", cameras: tuple[str, ...] = CAMERA_NAMES):
         check_tessellation(tessellation)  # now: the renderer is only made on first use
+        check_robot_mesh(robot_mesh)
         if obs_mode not in ("rgb", "proprio"):
             raise ValueError(f"obs_mode must be 'rgb' or 'proprio', got {obs_mode!r}")
         if render_mode not in (None, "rgb_array"):

@@ -1,9 +1,13 @@
 """Headless, fast offscreen rendering of a robosuite scene with ``mujoco.Renderer``.
 
 Rendering dominates CPU cost here (software GL), so shadows, reflections and MSAA are off
-unless asked for, and the robot can be drawn with its low-poly collision meshes recoloured
-like its visual meshes (``robot_mesh="lowpoly"``, the default) instead of the 182k-triangle
-visual meshes (``robot_mesh="full"``). Neither choice touches physics.
+unless asked for, and the robot can be drawn with what it collides with instead of its
+182k-triangle visual meshes (``robot_mesh="full"``): its collision meshes recoloured like its
+visual meshes (``"lowpoly"``, 14.6k triangles), or the convex hulls of those, which is what
+MuJoCo collides with (``"hull"``, the default). A hull is drawn only where it has fewer
+triangles than its mesh: on the Panda that is link 1 alone, whose 12.5k-triangle collision
+mesh becomes 3.2k (it covers some 15 pixels of a 128² agentview, so most of those triangles
+are smaller than a pixel). No choice touches physics.
 
 Geoms whose bounding sphere lies wholly outside a camera's view frustum are left out of
 that camera's scene (``cull=True``): llvmpipe transforms every vertex it is given, seen or
@@ -29,7 +33,7 @@ from flowvla_bench.sim.gl_backend import GL_PACKAGES
 # robosuite names the Panda's pedestal "fixed_mount0_": its visual mesh alone has 33k triangles
 ROBOT_PREFIXES = ("robot0_", "gripper0_", "mount0_", "fixed_mount0_")
 VISUAL_GROUP, COLLISION_GROUP, HIDDEN_GROUP = 1, 0, 5
-ROBOT_MESHES = ("lowpoly", "full")
+ROBOT_MESHES = ("hull", "lowpoly", "full")
 # vis.quality (numquads, numslices, numstacks); None keeps the model's own (MuJoCo: 4, 28, 16)
 TESSELLATIONS = {"coarse": (1, 16, 6), "full": None}
 
@@ -40,6 +44,11 @@ def make_fast(model: mujoco.MjModel, shadows: bool = False, msaa: bool = False) 
         model.light_castshadow[:] = 0
     if not msaa:
         model.vis.quality.offsamples = 0
+
+
+def check_robot_mesh(robot_mesh: str) -> None:
+    if robot_mesh not in ROBOT_MESHES:
+        raise ValueError(f"robot_mesh must be one of {ROBOT_MESHES}, got {robot_mesh!r}")
 
 
 def check_tessellation(tessellation: str) -> None:
@@ -85,18 +94,50 @@ def use_lowpoly_robot(model: mujoco.MjModel) -> None:
             model.geom_group[g] = VISUAL_GROUP
 
 
+def robot_hulls(model: mujoco.MjModel) -> dict[int, int]:
+    """Drawn robot mesh geoms whose convex hull has fewer faces than the mesh: geom id ->
+    the hull's scene dataid."""
+    hulls = {}
+    for g in np.flatnonzero((model.geom_type == mujoco.mjtGeom.mjGEOM_MESH)
+                            & (model.geom_group == VISUAL_GROUP)):
+        body = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[g]) or ""
+        mesh = int(model.geom_dataid[g])
+        graph = model.mesh_graphadr[mesh]
+        if body.startswith(ROBOT_PREFIXES) and graph >= 0 and \
+                model.mesh_graph[graph + 1] < model.mesh_facenum[mesh]:
+            hulls[int(g)] = 2 * mesh + 1
+    return hulls
+
+
+def _draw_hulls(scene: mujoco.MjvScene, hulls: dict[int, int]) -> None:
+    """Point the scene's geoms of ``hulls`` at their convex hulls. The scene lists model
+    geoms in id order, so the search stops past the largest id."""
+    last, left = max(hulls), len(hulls)
+    for k in range(scene.ngeom):
+        geom = scene.geoms[k]
+        if geom.objtype != mujoco.mjtObj.mjOBJ_GEOM:
+            continue
+        if geom.objid in hulls:
+            geom.dataid = hulls[geom.objid]
+            left -= 1
+        if not left or geom.objid >= last:
+            return
+
+
 class SceneRenderer:
     """Renders named cameras of one MuJoCo model/data pair to upright uint8 images."""
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, height: int, width: int,
-                 robot_mesh: str = "lowpoly", reflections: bool = False, cull: bool = True,
+                 robot_mesh: str = "hull", reflections: bool = False, cull: bool = True,
                  tessellation: str = "coarse"):
-        if robot_mesh not in ROBOT_MESHES:
-            raise ValueError(f"robot_mesh must be one of {ROBOT_MESHES}, got {robot_mesh!r}")
+        check_robot_mesh(robot_mesh)
         set_tessellation(model, tessellation)
         make_fast(model)
-        if robot_mesh == "lowpoly":
+        if robot_mesh in ("lowpoly", "hull"):
             use_lowpoly_robot(model)
+        # geom id -> the scene dataid of its mesh's convex hull (MuJoCo's scene geoms name
+        # mesh m as 2m and its hull as 2m + 1)
+        self._hulls = robot_hulls(model) if robot_mesh == "hull" else {}
         self.model, self.data = model, data
         self._size = (height, width)
         # One GL context per camera drawn in one call (``render_many``), made on first use
@@ -164,6 +205,8 @@ class SceneRenderer:
             self.model.geom_group[outside] = groups
         renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = self._reflections
         renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
+        if self._hulls:
+            _draw_hulls(renderer.scene, self._hulls)
 
     def render(self, camera: str) -> np.ndarray:
         self._update(camera)
