@@ -12,11 +12,12 @@ episode timed while the other workers ran). The projection takes the steady seco
 env step (agent included) times the protocol's steps: 10 tasks x 50 trials per suite, each
 episode ``10 + f x limit`` steps, with ``f`` the measured mean fraction of the step limit
 used (1.0 for an agent that never succeeds) and the suites' limits (220, 280, 300, 520).
-Wall times on a shared box mostly measure the other jobs, so each agent also plays one
-episode in a fresh process that builds a worker exactly as the runner does, timing that
-process's CPU per env step; the *CPU projection* is the protocol's steps x that cost / 2
-workers (an idle 2-core machine, perfect scaling). The same process gives the peak RSS of
-one eval worker (for FlowVLA-mini: the memory target).
+Wall times on a shared box mostly measure the other jobs, so each agent also plays
+``--cpu-episodes`` episodes in a fresh process that builds a worker exactly as the runner
+does, timing that process's CPU per env step (the cheapest episode counts: a slow spell of
+the shared host only ever adds; all are recorded); the *CPU projection* is the protocol's
+steps x that cost / 2 workers (an idle 2-core machine, perfect scaling). The same process
+gives the peak RSS of one eval worker (for FlowVLA-mini: the memory target).
 
     python benchmarks/eval_throughput.py [--episodes 2] [--workers 1,2]
         [--checkpoint runs/flowvla/mini/libero_spatial/full/stage2/last]
@@ -71,9 +72,10 @@ def run_agent(agent: str, checkpoint: str | None, suite: str, episodes: int, wor
             "failure_reasons": sorted({str(r["failure_reason"]) for r in records})}
 
 
-def worker_cpu(agent: str, checkpoint: str | None, suite: str) -> dict:
-    """One eval worker as the runner builds it (agent, env, GL context), one episode:
-    CPU seconds per env step (agent included) and peak RSS."""
+def worker_cpu(agent: str, checkpoint: str | None, suite: str, episodes: int) -> dict:
+    """One eval worker as the runner builds it (agent, env, GL context), ``episodes``
+    timed episodes: CPU seconds per env step (agent included; the cheapest episode) and
+    peak RSS."""
     from _common import peak_rss_mb
 
     from flowvla_bench.envs.suites import get_suite
@@ -85,15 +87,19 @@ def worker_cpu(agent: str, checkpoint: str | None, suite: str) -> dict:
     after_load = peak_rss_mb()
     job = EpisodeJob(suite, 0, 0, None, 0, step_limit(get_suite(suite)))
     worker.run(job)  # builds the env (and warms up) outside the timed episode
-    job = EpisodeJob(suite, 0, 1, None, 1, job.max_steps)
-    cpu, wall = time.process_time(), time.perf_counter()
-    outcome = worker.run(job)
-    cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
+    cpu_ms, wall_ms = [], []
+    for trial in range(1, episodes + 1):
+        job = EpisodeJob(suite, 0, trial, None, trial, job.max_steps)
+        cpu, wall = time.process_time(), time.perf_counter()
+        outcome = worker.run(job)
+        steps = outcome.steps + NOOP
+        cpu_ms.append((time.process_time() - cpu) / steps * 1e3)
+        wall_ms.append((time.perf_counter() - wall) / steps * 1e3)
     worker.close()
-    steps = outcome.steps + NOOP
-    return {"agent": agent, "steps": outcome.steps, "cpu_ms_per_env_step": cpu / steps * 1e3,
-            "wall_ms_per_env_step": wall / steps * 1e3, "peak_rss_mb": peak_rss_mb(),
-            "rss_after_agent_load_mb": after_load}
+    best = int(np.argmin(cpu_ms))
+    return {"agent": agent, "cpu_ms_per_env_step": cpu_ms[best],
+            "wall_ms_per_env_step": wall_ms[best], "episodes_cpu_ms_per_env_step": cpu_ms,
+            "peak_rss_mb": peak_rss_mb(), "rss_after_agent_load_mb": after_load}
 
 
 def main() -> None:
@@ -108,6 +114,8 @@ def main() -> None:
                    help="FlowVLA stage-2 checkpoint (flowvla-bench train --stage 2 writes "
                         "<out>/last; its VQ and FAST are found through its meta.json)")
     p.add_argument("--max-steps", type=int, help="cap episodes (default: the suite's limit)")
+    p.add_argument("--cpu-episodes", type=int, default=3,
+                   help="timed episodes of the CPU measurement (the cheapest counts)")
     a = p.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     quiet_logs()
@@ -131,7 +139,7 @@ def main() -> None:
     for agent in agents:
         ckpt = a.checkpoint if agent.startswith("flowvla") else None
         with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-            cpu[agent] = pool.submit(worker_cpu, agent, ckpt, a.suite).result()
+            cpu[agent] = pool.submit(worker_cpu, agent, ckpt, a.suite, a.cpu_episodes).result()
     for r in rows:
         c = cpu[r["agent"]]
         r["cpu_ms_per_env_step"] = c["cpu_ms_per_env_step"]

@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import json
+import statistics
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -32,6 +33,21 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
             *("| " + " | ".join(r) + " |" for r in rows)]
 
 
+def _round_ratios(r: dict) -> list[str]:
+    """Stock against the default, round by round: the two cases run back to back, so a
+    slow spell of the shared host weighs on both, where the best of rounds may pair a
+    fast spell of one with a slow spell of the other."""
+    runs = r.get("runs", {})
+    ours = runs.get("ours_hull") or runs.get("ours_lowpoly")
+    if not ours or not runs.get("stock_cams"):
+        return []
+    ratios = [s["ms_per_step"] / o["ms_per_step"]
+              for s, o in zip(runs["stock_cams"], ours, strict=True)]
+    return [f"- Round by round (stock, then ours, back to back): "
+            f"{', '.join(f'{x:.1f}x' for x in ratios)} wall; median "
+            f"{statistics.median(ratios):.1f}x."]
+
+
 def env_section(r: dict) -> list[str]:
     t = r["target"]
     rows = [[x["env"], f"{x['steps_per_s']:.1f}", f"{x['ms_per_step']:.2f}",
@@ -54,6 +70,7 @@ def env_section(r: dict) -> list[str]:
              f"{_verdict(t['ratio_cpu'], t['goal'], True)} on CPU time (all the "
              "measuring process's threads, llvmpipe's render threads among them: where "
              "CPU exceeds wall, the renderer ran on both cores; contention inflates it less).",
+             *_round_ratios(r),
              f"- Physics only: {phys['cpu_ms_per_step']:.2f} ms CPU per step against "
              f"{by['raw_mj_step']['cpu_ms_per_step']:.2f} ms for raw `mj_step` on the same "
              f"model ({phys['cpu_ms_per_step'] / by['raw_mj_step']['cpu_ms_per_step']:.2f}x the "
@@ -91,7 +108,8 @@ def eval_section(r: dict) -> list[str]:
         lines.append(f"- Where FlowVLA-mini's {cpu['flowvla']:.1f} CPU ms per env step go: "
                      f"{cpu['random']:.1f} ms is the env without cameras (the random agent's "
                      f"cost), {cpu['flowvla'] - cpu['random']:.1f} ms the agent's chunks and "
-                     "the keyframe renders (one pair per chunk of 10 steps).")
+                     "the keyframe renders of the cameras it reads (agentview alone for "
+                     "this checkpoint), once per chunk of 10 steps.")
     if r.get("flowvla_worker"):
         w = r["flowvla_worker"]
         lines.append(f"- Peak RSS of one eval worker with the FlowVLA-mini agent: "

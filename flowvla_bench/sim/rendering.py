@@ -142,9 +142,10 @@ class SceneRenderer:
         self._size = (height, width)
         # One GL context per camera drawn in one call (``render_many``), made on first use
         self._contexts: list[mujoco.Renderer] = []
-        # Free the GL contexts before interpreter teardown, or EGL prints a traceback at exit.
-        self._finalizer = weakref.finalize(self, _close_all, self._contexts)
         self._renderer = self._context(0)
+        # Free the GL contexts before interpreter teardown, or EGL prints a traceback at exit
+        # (made after the first context: atexit runs this before EGL's own exit hook).
+        self._finalizer = weakref.finalize(self, _close_all, self._contexts)
         self._option = mujoco.MjvOption()
         self._option.geomgroup[:] = 0
         self._option.geomgroup[VISUAL_GROUP] = 1
