@@ -6,9 +6,11 @@ rebuilt three times per substep, Jacobians computed twice, dictionaries walked. 
 two policy steps the goal does not change, so ``LeanArmControl.substep`` replays exactly
 what robosuite computes on those substeps (``FixedBaseRobot.control`` ->
 ``CompositeController.run_controller`` -> ``OperationalSpaceController.run_controller``
-and ``SimpleGripController.run_controller``), with ids looked up once: the same numpy and
-numba calls on arrays of the same shapes and layouts, in the same order, so the torques
-and every later state are bit-identical (``tests/test_render_paths.py`` checks it).
+and ``SimpleGripController.run_controller``), with ids looked up once and what depends only
+on the goal and the welded base computed once per policy step (``new_goal``): the same
+numpy and numba calls on arrays of the same shapes and memory layouts (numba's BLAS sums
+in another order for another layout), in the same order, so the torques and every later
+state are bit-identical (``tests/test_render_paths.py`` checks it).
 Policy steps (a new goal) still go through robosuite itself.
 
 Only the configuration this was written against is accelerated (``LeanArmControl.supports``);
