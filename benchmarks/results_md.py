@@ -37,12 +37,8 @@ def _round_ratios(r: dict) -> list[str]:
     """Stock against the default, round by round: the two cases run back to back, so a
     slow spell of the shared host weighs on both, where the best of rounds may pair a
     fast spell of one with a slow spell of the other."""
-    runs = r.get("runs", {})
-    ours = runs.get("ours_hull") or runs.get("ours_lowpoly")
-    if not ours or not runs.get("stock_cams"):
-        return []
     ratios = [s["ms_per_step"] / o["ms_per_step"]
-              for s, o in zip(runs["stock_cams"], ours, strict=True)]
+              for s, o in zip(r["runs"]["stock_cams"], r["runs"]["ours_hull"], strict=True)]
     return [f"- Round by round (stock, then ours, back to back): "
             f"{', '.join(f'{x:.1f}x' for x in ratios)} wall; median "
             f"{statistics.median(ratios):.1f}x."]
@@ -54,13 +50,12 @@ def env_section(r: dict) -> list[str]:
              f"{x['cpu_ms_per_step']:.2f}", f"{x['vs_stock']:.2f}x", f"{x['vs_stock_cpu']:.2f}x"]
             for x in r["rows"]]
     by = {x["case"]: x for x in r["rows"]}
-    low, phys = by.get("ours_hull", by.get("ours_lowpoly")), by["ours_physics"]
+    low, phys = by["ours_hull"], by["ours_physics"]
     rend = dict(r["render_ms"])
-    both = rend.pop("render_both_cpu_ms", None)
-    rend.pop("render_both_ms", None)
+    both = rend.pop("render_both_cpu_ms")
+    rend.pop("render_both_ms")
     alone = sum(v for k, v in rend.items() if k.endswith("_cpu_ms"))
-    cams = f"{alone:.2f}" if both is None else (
-        f"{both:.2f} drawn together, {alone:.2f} one by one")
+    cams = f"{both:.2f} drawn together, {alone:.2f} one by one"
     lines = [f"## Environment throughput (`env_throughput.py`, {r['size']}² cameras)", "",
              _machine(r["machine"]), "",
              *_table(["env", "steps/s", "ms/step (wall)", "ms/step (CPU)", "vs stock (wall)",
