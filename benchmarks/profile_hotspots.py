@@ -1,8 +1,8 @@
-"""Where the time goes, by pyinstrument: one env step with both cameras, one FlowVLA-mini
-chunk (lean decoder) and one mini training step, each as the share of samples per function
-(self time, aggregated over call sites). Dev tool: ``pip install pyinstrument``.
+"""Where the time goes, by pyinstrument: one env step with both cameras and one FlowVLA-mini
+chunk (lean decoder), each as the share of samples per function (self time, aggregated over
+call sites). Dev tool: ``pip install pyinstrument``.
 
-    python benchmarks/profile_hotspots.py [--steps 100]
+    python benchmarks/profile_hotspots.py [--steps 100] [--checkpoint DIR]
 """
 
 from __future__ import annotations
@@ -62,10 +62,10 @@ def env_case(steps: int, n: int) -> dict:
     return out
 
 
-def policy_case(chunks: int, n: int) -> dict:
+def policy_case(checkpoint: str, chunks: int, n: int) -> dict:
     from flowvla_bench.models.flowvla.policy import FlowVLAPolicy
 
-    agent = FlowVLAPolicy(checkpoint=Path(MINI), threads=1)
+    agent = FlowVLAPolicy(checkpoint=Path(checkpoint), threads=1)
     agent.processor, agent.max_action_tokens = agent.first, 13
     frame = np.random.default_rng(0).integers(0, 255, (128, 128, 3), dtype=np.uint8)
     obs = {"agentview_rgb": frame, "eye_in_hand_rgb": frame, "proprio": np.zeros(8)}
@@ -81,17 +81,18 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=100)
     p.add_argument("--chunks", type=int, default=20)
     p.add_argument("--top", type=int, default=12)
+    p.add_argument("--checkpoint", default=MINI, help="FlowVLA-mini stage-2 checkpoint")
     a = p.parse_args()
     info = machine()
     ctx = multiprocessing.get_context("spawn")
     profiles = {}
     with ProcessPoolExecutor(1, mp_context=ctx) as pool:
-        profiles["env step, 2 cameras 128², low-poly robot"] = pool.submit(
+        profiles["env step, 2 cameras 128², the default render path"] = pool.submit(
             env_case, a.steps, a.top).result()
-    if Path(MINI).is_dir():
+    if Path(a.checkpoint).is_dir():
         with ProcessPoolExecutor(1, mp_context=ctx) as pool:
             profiles["FlowVLA-mini chunk (13 tokens, lean decoder, 1 thread)"] = pool.submit(
-                policy_case, a.chunks, a.top).result()
+                policy_case, a.checkpoint, a.chunks, a.top).result()
     for name, prof in profiles.items():
         print(f"\n{name}: {prof['ms_per_call']:.1f} ms per call")
         for f, s in prof["top"]:

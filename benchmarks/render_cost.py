@@ -1,7 +1,7 @@
 """Where a camera frame's cost goes, and what the coarse tessellation buys and changes
 (a benchmark, not a test).
 
-1. Cost: for each camera of our LIBERO-style env (low-poly robot, culling on), at several
+1. Cost: for each camera of our LIBERO-style env (default robot, culling on), at several
    image sizes, the CPU time of one render with MuJoCo's own tessellation (``full``) and
    with ours (``coarse``, the default), each in a fresh process (one ``SceneRenderer`` per
    model). llvmpipe transforms every vertex on the CPU: below 256² the vertex count sets
@@ -9,7 +9,10 @@
    body's primitives merged into one mesh, was no faster).
 2. Parts: at one size, the same render with one part of the scene hidden at a time (the
    robot, the room, the table, the task's objects, everything): what each part costs.
-3. Fidelity: one process steps a coarse and a full env with the same scripted-expert
+3. Robot: at the parts size, coarse, the robot drawn as its collision meshes (``lowpoly``)
+   against their convex hulls (``hull``, the default), each in a fresh process, ``--rounds``
+   times interleaved (the cheapest round counts).
+4. Fidelity: one process steps a coarse and a full env with the same scripted-expert
    actions and compares their frames: PSNR, the share of pixels whose body mask agrees,
    and, with ``--vq``, the share of VQ tokens a trained tokenizer gives both the same.
 
@@ -44,7 +47,8 @@ def _parts(m) -> dict[str, np.ndarray]:
             "everything": np.ones(m.ngeom, bool)}
 
 
-def measure(size: int, tessellation: str, frames: int, parts: bool) -> dict:
+def measure(size: int, tessellation: str, frames: int, parts: bool,
+            robot_mesh: str = "hull") -> dict:
     os.environ.setdefault("MUJOCO_GL", "egl")
     from _common import quiet_logs, timed
 
@@ -53,10 +57,11 @@ def measure(size: int, tessellation: str, frames: int, parts: bool) -> dict:
     from flowvla_bench.sim.rendering import HIDDEN_GROUP
 
     env = TaskSuiteEnv(suite="libero_spatial", task=0, camera_size=size,
-                       tessellation=tessellation)
+                       tessellation=tessellation, robot_mesh=robot_mesh)
     env.reset(seed=0, options={"init_state": 0})
     m, r = env.scene.mj_model, env.renderer
-    out: dict = {"size": size, "tessellation": tessellation, "cameras": {}}
+    out: dict = {"size": size, "tessellation": tessellation, "robot_mesh": robot_mesh,
+                 "cameras": {}}
     for cam in CAMERAS:
         _, cpu = timed(lambda cam=cam: r.render(cam), frames, warmup=3)
         row = {"cpu_ms": cpu * 1e3}
@@ -126,6 +131,7 @@ def main() -> None:
     p.add_argument("--frames", type=int, default=60)
     p.add_argument("--fidelity-steps", type=int, default=120)
     p.add_argument("--vq", default=None, help="a VQ checkpoint for the token agreement")
+    p.add_argument("--rounds", type=int, default=3, help="rounds of the robot-mesh comparison")
     args = p.parse_args()
     if min(args.sizes + [args.parts_size]) < 1 or args.frames < 1 or args.fidelity_steps < 1:
         p.error(f"--sizes, --parts-size, --frames and --fidelity-steps must be >= 1, got "
@@ -141,10 +147,19 @@ def main() -> None:
             with ProcessPoolExecutor(1, mp_context=ctx) as pool:
                 runs.append(pool.submit(measure, size, tess, args.frames,
                                         size == args.parts_size and tess == "coarse").result())
+    robot: dict[str, list] = {"lowpoly": [], "hull": []}
+    for _ in range(args.rounds):
+        for mesh in robot:
+            with ProcessPoolExecutor(1, mp_context=ctx) as pool:
+                robot[mesh].append(pool.submit(measure, args.parts_size, "coarse", args.frames,
+                                               False, mesh).result())
+    robot_ms = {mesh: {c: min(r["cameras"][c]["cpu_ms"] for r in rs) for c in CAMERAS}
+                for mesh, rs in robot.items()}
     with ProcessPoolExecutor(1, mp_context=ctx) as pool:
         fid = pool.submit(fidelity, args.parts_size, args.fidelity_steps, 10, args.vq).result()
     path = write("render_cost", {"machine": info, "parts_size": args.parts_size,
-                                 "frames": args.frames, "runs": runs, "fidelity": fid})
+                                 "frames": args.frames, "runs": runs, "fidelity": fid,
+                                 "robot_mesh_cpu_ms": robot_ms, "robot_mesh_runs": robot})
     print(f"\nrender cost, git {info['git_sha']}, load {info['load_avg_start'][0]:.1f}\n")
     by = {(r["size"], r["tessellation"]): r["cameras"] for r in runs}
     print("| size | " + " | ".join(f"{c} full / coarse CPU ms | ratio" for c in CAMERAS) + " |")
@@ -164,6 +179,8 @@ def main() -> None:
                else f", VQ tokens equal {f['token_agreement']:.1%}")
         print(f"  coarse vs full over {fid['frames_compared']} frames: PSNR {f['psnr_db']:.1f} dB "
               f"(min {f['psnr_min_db']:.1f}), masks agree {f['mask_agreement']:.2%}{tok}")
+        print(f"  robot as collision meshes / hulls: {robot_ms['lowpoly'][c]:.2f} / "
+              f"{robot_ms['hull'][c]:.2f} ms")
     print(f"wrote {path}")
 
 
