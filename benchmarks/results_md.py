@@ -214,11 +214,10 @@ def render_section(r: dict) -> list[str]:
                   f"  Coarse against full over {fid['frames_compared']} frames of an expert "
                   f"episode: PSNR {f['psnr_db']:.1f} dB (lowest {f['psnr_min_db']:.1f}), body "
                   f"masks agree on {f['mask_agreement']:.2%} of pixels{tok}."]
-        if "robot_mesh_cpu_ms" in r:
-            low, hull = (r["robot_mesh_cpu_ms"][m][c] for m in ("lowpoly", "hull"))
-            lines.append(f"  The robot as its collision meshes / as their convex hulls (the "
-                         f"default): {low:.2f} / {hull:.2f} CPU ms ({low / hull:.2f}x), the "
-                         "cheapest of the interleaved rounds.")
+        low, hull = (r["robot_mesh_cpu_ms"][m][c] for m in ("lowpoly", "hull"))
+        lines.append(f"  The robot as its collision meshes / as their convex hulls (the "
+                     f"default): {low:.2f} / {hull:.2f} CPU ms ({low / hull:.2f}x), the "
+                     "cheapest of the interleaved rounds.")
     return lines + [""]
 
 

@@ -188,14 +188,16 @@ class VQTokenizer(torch.nn.Module):
         # initialise itself from whatever is being encoded, so encode is a pure function
         codebook = self.quantizer._codebook
         initted = codebook.initted.clone()
-        self.eval()
+        if was:  # walking the module tree costs about as much as a small image's encoding
+            self.eval()
         try:
             codebook.initted.fill_(True)
             z = self.encoder(self.to_tensor(images))
             _, codes, _ = self.quantizer(z)
         finally:
             codebook.initted.copy_(initted)
-            self.train(was)
+            if was:
+                self.train()
         return codes.reshape(len(codes), -1).long()
 
     @torch.no_grad()
