@@ -8,9 +8,12 @@ before); then physics alone: ours,
 ours through robosuite's own controller and observable path, stock ``Lift``, and raw
 ``mujoco.mj_step`` on our model (25 substeps per step: the limit). Each case runs in a fresh process
 (robosuite's EGL context and ``mujoco.Renderer``'s do not mix), ``--rounds`` times
-interleaved; the best round counts (contention only ever slows a round down).
+interleaved; the best round counts (contention only ever slows a round down). Then the
+headline pair again, stock and the default alive side by side in two processes and timed in
+alternating segments of about a second (``--pairs``): the median ratio of a pair of
+segments, which see the same spell of the shared host.
 
-    python benchmarks/env_throughput.py [--steps 150] [--rounds 2] [--size 128]
+    python benchmarks/env_throughput.py [--steps 150] [--rounds 2] [--size 128] [--pairs 30]
 """
 
 from __future__ import annotations
@@ -58,13 +61,7 @@ def _ours(size: int, obs_mode: str, robot_mesh: str = "hull", robosuite_path=Fal
     return env
 
 
-def measure(case: str, size: int, steps: int) -> dict:
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    from _common import quiet_logs, timed
-
-    quiet_logs()
-    import mujoco
-
+def _make(case: str, size: int):
     if case == "stock_cams":
         env = _stock(size, True)
     elif case == "stock_physics":
@@ -79,6 +76,17 @@ def measure(case: str, size: int, steps: int) -> dict:
         env = _ours(size, "rgb", "full", tessellation="full")
     else:
         env = _ours(size, "proprio", robosuite_path=case == "ours_physics_robosuite")
+    return env
+
+
+def measure(case: str, size: int, steps: int) -> dict:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from _common import quiet_logs, timed
+
+    quiet_logs()
+    import mujoco
+
+    env = _make(case, size)
     actions = iter(np.random.default_rng(0).uniform(-0.3, 0.3, (steps + 20, 7)))
     wall, cpu = timed(lambda: env.step(next(actions)), steps, warmup=10)
     out = {"steps": steps, "ms_per_step": wall * 1e3, "cpu_ms_per_step": cpu * 1e3}
@@ -103,6 +111,62 @@ def measure(case: str, size: int, steps: int) -> dict:
     return out
 
 
+PAIRED = {"stock_cams": 8, "ours_hull": 80}  # steps per segment: about 1 s each
+
+
+def paired_worker(case: str, size: int, conn) -> None:
+    """Keeps one env alive and times a segment of ``n`` steps for each ``n`` received."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from _common import quiet_logs, timed
+
+    quiet_logs()
+    env = _make(case, size)
+    rng = np.random.default_rng(0)
+
+    def step():
+        env.step(rng.uniform(-0.3, 0.3, 7))
+    for _ in range(10):
+        step()
+    conn.send("ready")
+    while (n := conn.recv()) is not None:
+        conn.send(timed(step, n, warmup=0))
+    env.close()
+
+
+def paired(size: int, pairs: int) -> dict:
+    """Stock and ours (the default) alive side by side in two processes, timed in
+    alternating segments of about a second: each pair of segments sees the same spell of
+    the shared host, so the ratio of a pair is robust where a whole case's time is not."""
+    import statistics
+
+    ctx = multiprocessing.get_context("spawn")
+    sides = {}
+    for case in PAIRED:
+        parent, child = ctx.Pipe()
+        proc = ctx.Process(target=paired_worker, args=(case, size, child))
+        proc.start()
+        sides[case] = (proc, parent)
+    for _, conn in sides.values():
+        conn.recv()
+    segments = []
+    for i in range(pairs):
+        seg = {}
+        for case in (list(PAIRED) if i % 2 == 0 else list(PAIRED)[::-1]):
+            sides[case][1].send(PAIRED[case])
+            wall, cpu = sides[case][1].recv()
+            seg[case] = {"ms_per_step": wall * 1e3, "cpu_ms_per_step": cpu * 1e3}
+        segments.append(seg)
+    for proc, conn in sides.values():
+        conn.send(None)
+        proc.join()
+    out = {"pairs": pairs, "steps_per_segment": PAIRED, "segments": segments}
+    for key in ("ms_per_step", "cpu_ms_per_step"):
+        ratios = [s["stock_cams"][key] / s["ours_hull"][key] for s in segments]
+        q1, _, q3 = statistics.quantiles(ratios, n=4) if len(ratios) > 1 else ratios * 3
+        out[key] = {"median": statistics.median(ratios), "quartiles": [q1, q3]}
+    return out
+
+
 def main() -> None:
     from _common import machine, write
 
@@ -110,6 +174,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=150)
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--size", type=int, default=128)
+    parser.add_argument("--pairs", type=int, default=30,
+                        help="paired segments of stock and ours side by side (0: none)")
     args = parser.parse_args()
     info = machine()
     ctx = multiprocessing.get_context("spawn")
@@ -146,6 +212,8 @@ def main() -> None:
                          "ratio": stock / low["ms_per_step"],
                          "ratio_cpu": stock_cpu / low["cpu_ms_per_step"], "goal": 10.0},
               "physics_vs_raw_mj_step": phys["ms_per_step"] / phys["raw_mj_step_ms"]}
+    if args.pairs:
+        record["paired"] = paired(args.size, args.pairs)
     path = write("env_throughput", record)
     print(f"\nenv throughput, {args.size}x{args.size} cameras, git {info['git_sha']}, "
           f"load {info['load_avg_start'][0]:.1f}\n")
@@ -154,6 +222,10 @@ def main() -> None:
     for r in rows:
         print(f"| {r['env']} | {r['steps_per_s']:.1f} | {r['ms_per_step']:.2f} | "
               f"{r['cpu_ms_per_step']:.2f} | {r['vs_stock']:.2f}x | {r['vs_stock_cpu']:.2f}x |")
+    if args.pairs:
+        p = record["paired"]["ms_per_step"]
+        print(f"\npaired segments: stock / ours median {p['median']:.2f}x wall "
+              f"(quartiles {p['quartiles'][0]:.2f}-{p['quartiles'][1]:.2f}x)")
     print(f"\nwrote {path} ({time.strftime('%H:%M:%S')})")
 
 

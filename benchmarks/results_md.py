@@ -44,6 +44,18 @@ def _round_ratios(r: dict) -> list[str]:
             f"{statistics.median(ratios):.1f}x."]
 
 
+def _paired(r: dict) -> list[str]:
+    if "paired" not in r:
+        return []
+    p = r["paired"]
+    wall, cpu = p["ms_per_step"], p["cpu_ms_per_step"]
+    return [f"- Paired, stock and ours alive side by side and timed in {p['pairs']} alternating "
+            f"pairs of ~1 s segments ({p['steps_per_segment']['stock_cams']} and "
+            f"{p['steps_per_segment']['ours_hull']} steps): median **{wall['median']:.1f}x** "
+            f"wall (quartiles {wall['quartiles'][0]:.1f}-{wall['quartiles'][1]:.1f}x), "
+            f"{cpu['median']:.1f}x CPU."]
+
+
 def env_section(r: dict) -> list[str]:
     t = r["target"]
     rows = [[x["env"], f"{x['steps_per_s']:.1f}", f"{x['ms_per_step']:.2f}",
@@ -65,7 +77,7 @@ def env_section(r: dict) -> list[str]:
              f"{_verdict(t['ratio_cpu'], t['goal'], True)} on CPU time (all the "
              "measuring process's threads, llvmpipe's render threads among them: where "
              "CPU exceeds wall, the renderer ran on both cores; contention inflates it less).",
-             *_round_ratios(r),
+             *_round_ratios(r), *_paired(r),
              f"- Physics only: {phys['cpu_ms_per_step']:.2f} ms CPU per step against "
              f"{by['raw_mj_step']['cpu_ms_per_step']:.2f} ms for raw `mj_step` on the same "
              f"model ({phys['cpu_ms_per_step'] / by['raw_mj_step']['cpu_ms_per_step']:.2f}x the "

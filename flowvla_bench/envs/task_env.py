@@ -210,6 +210,8 @@ class TaskSuiteEnv(gym.Env):
         # robosuite leaves positions one physics substep behind its state: bring them up to
         # date, so observations, success and re-rendered dataset frames describe one instant
         mujoco.mj_forward(self.scene.mj_model, self.scene.mj_data)
+        if self.obs_mode == "rgb":  # llvmpipe rasterises while the checks below run
+            self._renderer().draw([CAMERAS[cam] for cam in self.cameras])
         failure = self._instability()
         if failure is None:
             self.metrics.update()
@@ -220,7 +222,7 @@ class TaskSuiteEnv(gym.Env):
             logger.warning("episode ended by simulator instability: %s", failure)
         # SimplerEnv's protocol reads success at the final step: no termination on success
         done = failure is not None or (success and not self.suite.success_at_final_step)
-        return self._observation(), float(success), done, False, info
+        return self._observation(drawn=True), float(success), done, False, info
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -240,10 +242,12 @@ class TaskSuiteEnv(gym.Env):
             self.scene = None
         self.task_index = None
 
-    def _observation(self) -> dict[str, np.ndarray]:
+    def _observation(self, drawn: bool = False) -> dict[str, np.ndarray]:
         obs = {"proprio": self.proprio()}
         if self.obs_mode == "rgb":
-            images = self._renderer().render_many([CAMERAS[cam] for cam in self.cameras])
+            renderer = self._renderer()
+            images = (renderer.read() if drawn else
+                      renderer.render_many([CAMERAS[cam] for cam in self.cameras]))
             obs.update(zip((f"{cam}_rgb" for cam in self.cameras), images, strict=True))
         return obs
 

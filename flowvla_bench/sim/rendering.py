@@ -153,6 +153,7 @@ class SceneRenderer:
         self._reflections = reflections
         self.cull = cull and not reflections and not model.light_castshadow.any()
         self._cameras: dict[str, int] = {}
+        self._drawn: list[mujoco.Renderer] = []  # contexts drawn and not yet read back
 
     def _outside(self, camera: str) -> np.ndarray:
         """Geoms whose bounding sphere is wholly outside the camera's frustum (side planes
@@ -222,19 +223,31 @@ class SceneRenderer:
         context drawing both into one framebuffer side by side would be cheaper still, but
         llvmpipe's rasteriser is not exact under a shifted viewport.
         """
-        if len(cameras) == 1:
-            return [self.render(cameras[0])]
+        self.draw(cameras)
+        return self.read()
+
+    def draw(self, cameras: list[str]) -> None:
+        """Build and submit the cameras' frames; ``read`` returns them. Between the two,
+        llvmpipe rasterises on its own threads while this one does other work."""
         contexts = [self._context(slot) for slot in range(len(cameras))]
         for renderer, camera in zip(contexts, cameras, strict=True):
             self._update(camera, renderer)
             renderer._gl_context.make_current()
             mujoco.mjr_render(renderer._rect, renderer._scene, renderer._mjr_context)
+        from OpenGL import GL  # after mujoco's GL backend has chosen PyOpenGL's platform
+
+        GL.glFlush()  # submit the last context's frame too (making another current does)
+        self._drawn = contexts
+
+    def read(self) -> list[np.ndarray]:
+        """The frames of the last ``draw``, in its camera order."""
         images = []
-        for renderer in contexts:
+        for renderer in self._drawn:
             renderer._gl_context.make_current()
             image = np.empty((*self._size, 3), dtype=np.uint8)
             mujoco.mjr_readPixels(image, None, renderer._rect, renderer._mjr_context)
             images.append(np.flipud(image).copy())
+        self._drawn = []
         return images
 
     def render_depth_and_bodies(self, camera: str) -> tuple[np.ndarray, np.ndarray]:
