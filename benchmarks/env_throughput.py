@@ -115,7 +115,9 @@ PAIRED = {"stock_cams": 8, "ours_hull": 80}  # steps per segment: about 1 s each
 
 
 def paired_worker(case: str, size: int, conn) -> None:
-    """Keeps one env alive and times a segment of ``n`` steps for each ``n`` received."""
+    """Keeps one env alive and, for each ``n`` received, resets it and times steps 10 to
+    ``10 + n`` (the states ``measure`` times: thousands of random steps in a row would
+    drive the arm into contact-heavy states that no round sees)."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     from _common import quiet_logs, timed
 
@@ -125,11 +127,13 @@ def paired_worker(case: str, size: int, conn) -> None:
 
     def step():
         env.step(rng.uniform(-0.3, 0.3, 7))
-    for _ in range(10):
-        step()
     conn.send("ready")
     while (n := conn.recv()) is not None:
-        conn.send(timed(step, n, warmup=0))
+        if case.startswith("stock"):
+            env.reset()
+        else:
+            env.reset(seed=0, options={"init_state": 0})
+        conn.send(timed(step, n, warmup=10))
     env.close()
 
 
