@@ -181,6 +181,9 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=30,
                         help="paired segments of stock and ours side by side (0: none)")
     args = parser.parse_args()
+    if args.steps < 1 or args.rounds < 1 or args.size < 1 or args.pairs < 0:
+        parser.error(f"--steps, --rounds and --size must be >= 1 and --pairs >= 0, got steps "
+                     f"{args.steps}, rounds {args.rounds}, size {args.size}, pairs {args.pairs}")
     info = machine()
     ctx = multiprocessing.get_context("spawn")
     runs: dict[str, list[dict]] = {c: [] for c in CASES.values()}

@@ -117,6 +117,9 @@ def main() -> None:
     p.add_argument("--cpu-episodes", type=int, default=3,
                    help="timed episodes of the CPU measurement (the cheapest counts)")
     a = p.parse_args()
+    if a.episodes < 1 or a.cpu_episodes < 1:
+        p.error(f"--episodes and --cpu-episodes must be >= 1, got {a.episodes} and "
+                f"{a.cpu_episodes}")
     os.environ.setdefault("MUJOCO_GL", "egl")
     quiet_logs()
     logging.getLogger("flowvla_bench").setLevel(logging.ERROR)

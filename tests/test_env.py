@@ -122,6 +122,8 @@ def test_unknown_suite_obs_mode_and_tessellation():
         TaskSuiteEnv(obs_mode="depth")
     with pytest.raises(ValueError, match=r"tessellation must be one of \('coarse', 'full'\)"):
         TaskSuiteEnv(tessellation="low")
+    with pytest.raises(ValueError, match=r"robot_mesh must be one of \('hull', 'lowpoly'"):
+        TaskSuiteEnv(robot_mesh="low")
     for bad in ((), ("agentview", "agentview"), ("wrist",)):
         with pytest.raises(ValueError, match=r"distinct names from \('agentview', 'eye_in_hand'\)"):
             TaskSuiteEnv(cameras=bad)

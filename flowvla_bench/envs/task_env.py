@@ -156,6 +156,9 @@ class TaskSuiteEnv(gym.Env):
                                               self.robot_mesh, tessellation=self.tessellation)
         return self.renderer
 
+    def _camera_names(self) -> list[str]:
+        return [CAMERAS[cam] for cam in self.cameras]
+
     def _render(self, camera: str) -> np.ndarray:
         return self._renderer().render(CAMERAS[camera])
 
@@ -211,7 +214,7 @@ class TaskSuiteEnv(gym.Env):
         # date, so observations, success and re-rendered dataset frames describe one instant
         mujoco.mj_forward(self.scene.mj_model, self.scene.mj_data)
         if self.obs_mode == "rgb":  # llvmpipe rasterises while the checks below run
-            self._renderer().draw([CAMERAS[cam] for cam in self.cameras])
+            self._renderer().draw(self._camera_names())
         failure = self._instability()
         if failure is None:
             self.metrics.update()
@@ -247,7 +250,7 @@ class TaskSuiteEnv(gym.Env):
         if self.obs_mode == "rgb":
             renderer = self._renderer()
             images = (renderer.read() if drawn else
-                      renderer.render_many([CAMERAS[cam] for cam in self.cameras]))
+                      renderer.render_many(self._camera_names()))
             obs.update(zip((f"{cam}_rgb" for cam in self.cameras), images, strict=True))
         return obs
 

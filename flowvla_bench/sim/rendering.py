@@ -6,8 +6,8 @@ unless asked for, and the robot can be drawn with what it collides with instead 
 visual meshes (``"lowpoly"``, 14.6k triangles), or the convex hulls of those, which is what
 MuJoCo collides with (``"hull"``, the default). A hull is drawn only where it has fewer
 triangles than its mesh: on the Panda that is link 1 alone, whose 12.5k-triangle collision
-mesh becomes 3.2k (it covers some 15 pixels of a 128² agentview, so most of those triangles
-are smaller than a pixel). No choice touches physics.
+mesh becomes 3.2k (it is a small part of any frame, so most of those triangles are smaller
+than a pixel). No choice touches physics.
 
 Geoms whose bounding sphere lies wholly outside a camera's view frustum are left out of
 that camera's scene (``cull=True``): llvmpipe transforms every vertex it is given, seen or
