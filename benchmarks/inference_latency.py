@@ -2,16 +2,24 @@
 
     python benchmarks/inference_latency.py [--fast ckpt/fast-libero_spatial]
         [--vq ckpt/vq-mini] [--data data/libero_spatial] [--repeats 10]
+        [--checkpoint runs/.../stage2/last]
 
 Latency does not depend on the weights, so the backbones are random-init checkpoints of
 each named size; the VQ and FAST tokenizers are the given ones (random-init VQ mini if
 ``--vq`` is missing). Every chunk is decoded to exactly ``N`` tokens (``<eoa>`` is masked),
 ``N`` the mean FAST length of the data's chunks (or ``--tokens``). One chunk = VQ-encode the
 128x128 frame + prefill the context after the cached prefix + N decode steps + FAST
-decode; per token = (t(N) - t(1)) / (N - 1). Both decoders run side by side: ``lean``
-(the default, ``LeanLlama``) and ``hf`` (HF's modules over ``past_key_values``). Times are
-medians, as wall time and as this process's CPU time (contention inflates it far less);
-the parts (VQ encode, prefill) are timed alone. Each thread count runs in its own process.
+decode; per token = (t(N) - t(1)) / (N - 1). The decoders run side by side: ``lean``
+(the default, ``LeanLlama``), ``lean`` with ``prefill="bf16"``, and ``hf`` (HF's modules
+over ``past_key_values``). Times are medians, as wall time and as this process's CPU time
+(contention inflates it far less); the parts (VQ encode, prefill) are timed alone. Each
+thread count runs in its own process.
+
+``--checkpoint`` (a trained stage-2 checkpoint) adds what bf16 prefill changes: fp32 and
+bf16 agents act side by side on the keyframes of the first demo of every ``--data`` file
+(each with its own history, as in an episode), and the record counts the chunks and the
+tokens they agree on, the executed actions' difference beside their error against the
+expert, and both agents' ms per chunk with the trained model's own chunk lengths.
 """
 
 from __future__ import annotations
@@ -36,6 +44,9 @@ from flowvla_bench.models.flowvla.vocab import Vocabulary, fit_text_tokenizer
 from flowvla_bench.models.vq import VQTokenizer, get_config
 from flowvla_bench.provenance import provenance
 
+# decoder name -> FlowVLAPolicy settings
+DECODERS = {"lean": {"decoder": "lean"}, "lean-bf16": {"decoder": "lean", "prefill": "bf16"},
+            "hf": {"decoder": "hf"}}
 INSTRUCTION = "pick up the black bowl between the plate and the ramekin and place it on the plate"
 
 
@@ -92,11 +103,11 @@ def measure(ckpt: str, decoder: str, threads: int, n_tok: int, repeats: int) -> 
     """One agent in this (fresh) process: chunk, per-token and per-part times, peak RSS."""
     from _common import peak_rss_mb
 
-    agent = FlowVLAPolicy(checkpoint=Path(ckpt), threads=threads, decoder=decoder)
+    agent = FlowVLAPolicy(checkpoint=Path(ckpt), threads=threads, **DECODERS[decoder])
     cfg, vq = agent.cfg, agent.vq
     frame = np.random.default_rng(0).integers(0, 255, (128, 128, 3), dtype=np.uint8)
     obs = {"agentview_rgb": frame, "eye_in_hand_rgb": frame, "proprio": np.zeros(8)}
-    agent.processor = agent.first  # never <eoa>: exactly max_action_tokens tokens
+    agent.min_action_tokens = n_tok  # no <eoa> before n_tok: exactly n_tok tokens
     agent.reset(INSTRUCTION, {})
     for _ in range(cfg.history):  # a full history window, as mid-episode
         agent.max_action_tokens = n_tok
@@ -119,6 +130,52 @@ def measure(ckpt: str, decoder: str, threads: int, n_tok: int, repeats: int) -> 
             "peak_rss_mb": peak_rss_mb()}
 
 
+def prefill_agreement(ckpt: str, data: str, repeats: int) -> dict:
+    """fp32 and bf16 prefill side by side on recorded demos (see the module docstring)."""
+    import h5py
+
+    from flowvla_bench.data.layout import demo_files, demo_names, read
+    from flowvla_bench.models.flowvla.dataset import PROPRIO_KEYS
+
+    agents = {p: FlowVLAPolicy(checkpoint=Path(ckpt), prefill=p) for p in ("fp32", "bf16")}
+    chunk = agents["fp32"].execute
+    same_chunks, same, positions, diffs, errors = 0, 0, 0, [], {p: [] for p in agents}
+    observations = []
+    for path in demo_files(Path(data)):
+        with h5py.File(path, "r") as f:
+            instruction = str(f["data"].attrs["language_instruction"])
+            base = f"data/{demo_names(f)[0]}"
+            actions, kf = read(f, f"{base}/actions"), read(f, f"{base}/obs/keyframe_index")
+            proprio = np.concatenate([read(f, f"{base}/obs/{k}") for k in PROPRIO_KEYS], 1)
+            views = {k: read(f, f"{base}/obs/{k}") for k in ("agentview_rgb", "eye_in_hand_rgb")}
+        for agent in agents.values():
+            agent.reset(instruction, {})
+        for t, start in enumerate(kf):
+            if start + chunk > len(actions):
+                break
+            obs = {k: v[t] for k, v in views.items()} | {"proprio": proprio[start]}
+            observations.append((instruction, obs))
+            out = {p: agent.act(obs) for p, agent in agents.items()}
+            a, b = agents["fp32"].last_tokens, agents["bf16"].last_tokens
+            same_chunks += a == b
+            same += sum(x == y for x, y in zip(a, b, strict=False))
+            positions += max(len(a), len(b))
+            diffs.append(np.abs(out["fp32"] - out["bf16"]).mean())
+            for p in agents:
+                errors[p].append(np.abs(out[p] - actions[start:start + chunk]).mean())
+    timing = {}
+    for p, agent in agents.items():  # the trained model's own chunk lengths, one core
+        instruction, _ = observations[0]
+        agent.reset(instruction, {})
+        frames = iter(observations * (repeats + 2))
+        timing[p] = timed(lambda a=agent, f=frames: a.act(next(f)[1]), repeats * 5)[1]
+    return {"checkpoint": ckpt, "data": data, "chunks": len(diffs),
+            "same_chunks": same_chunks / len(diffs), "same_tokens": same / max(positions, 1),
+            "action_diff": float(np.mean(diffs)),
+            "expert_error": {p: float(np.mean(e)) for p, e in errors.items()},
+            "ms_per_chunk": timing}
+
+
 def main() -> None:
     from _common import machine, write
 
@@ -130,8 +187,15 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=10)
     p.add_argument("--configs", default="tiny,mini")
     p.add_argument("--threads", default="1")
-    p.add_argument("--decoders", default="lean,hf")
+    p.add_argument("--decoders", default=",".join(DECODERS))
+    p.add_argument("--checkpoint", help="a trained stage-2 checkpoint: bf16 against fp32 "
+                   "prefill on the --data demos")
     a = p.parse_args()
+    bad = set(a.decoders.split(",")) - set(DECODERS)
+    if bad:
+        p.error(f"unknown decoders {sorted(bad)}; valid: {', '.join(DECODERS)}")
+    if a.checkpoint and not (Path(a.checkpoint) / "config.json").exists():
+        p.error(f"--checkpoint {a.checkpoint}: not a checkpoint directory (no config.json)")
     info = machine()
     tmp = Path(tempfile.mkdtemp())
     fast_dir, vq_dir = Path(a.fast), Path(a.vq)
@@ -178,6 +242,16 @@ def main() -> None:
         record["target"] = {"what": "mini, 1 core, ms per chunk <= 15",
                             "ms": lean_mini[0]["ms_per_chunk"],
                             "cpu_ms": lean_mini[0]["cpu_ms_per_chunk"], "goal": 15.0}
+    if a.checkpoint:
+        with ProcessPoolExecutor(1, mp_context=ctx) as pool:
+            record["bf16_prefill"] = pool.submit(prefill_agreement, a.checkpoint, a.data,
+                                                 a.repeats).result()
+        g = record["bf16_prefill"]
+        print(f"\nbf16 prefill on {a.checkpoint}: {g['chunks']} chunks, the same tokens in "
+              f"{g['same_chunks']:.0%}, the same token at a position in "
+              f"{g['same_tokens']:.0%}; executed actions differ by {g['action_diff']:.4f} "
+              f"(error against the expert {g['expert_error']['fp32']:.4f}); ms per chunk "
+              f"{g['ms_per_chunk']['fp32']:.1f} (fp32), {g['ms_per_chunk']['bf16']:.1f} (bf16)")
     print(f"\nwrote {write('inference_latency', record)}")
 
 

@@ -66,7 +66,7 @@ def policy_case(checkpoint: str, chunks: int, n: int) -> dict:
     from flowvla_bench.models.flowvla.policy import FlowVLAPolicy
 
     agent = FlowVLAPolicy(checkpoint=Path(checkpoint), threads=1)
-    agent.processor, agent.max_action_tokens = agent.first, 13
+    agent.min_action_tokens = agent.max_action_tokens = 13  # no <eoa>: 13 tokens
     frame = np.random.default_rng(0).integers(0, 255, (128, 128, 3), dtype=np.uint8)
     obs = {"agentview_rgb": frame, "eye_in_hand_rgb": frame, "proprio": np.zeros(8)}
     agent.reset("pick up the black bowl next to the plate and place it on the plate", {})

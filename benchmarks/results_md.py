@@ -168,14 +168,33 @@ def latency_section(r: dict) -> list[str]:
         lines.append(f"- Target: {t['what']}: **{t['ms']:.1f} ms** wall, {t['cpu_ms']:.1f} ms "
                      f"CPU: {_verdict(t['cpu_ms'], t['goal'], False)}.")
     by = {(x["config"], x["decoder"], x["threads"]): x for x in r["rows"]}
+    bf16 = by.get(("mini", "lean-bf16", 1))
+    if t and bf16:
+        lines.append(f"- With bf16 prefill (`prefill=\"bf16\"`, not the default): "
+                     f"**{bf16['ms_per_chunk']:.1f} ms** wall, {bf16['cpu_ms_per_chunk']:.1f} "
+                     f"ms CPU: {_verdict(bf16['cpu_ms_per_chunk'], t['goal'], False)}.")
+    g = r.get("bf16_prefill")
+    if g:
+        e = g["expert_error"]
+        lines.append(f"- bf16 against fp32 prefill on the trained `{g['checkpoint']}`, side by "
+                     f"side on the first demo of each `{g['data']}` task ({g['chunks']} "
+                     f"chunks): the same tokens in {g['same_chunks']:.0%} of chunks and at "
+                     f"{g['same_tokens']:.0%} of token positions; the executed actions differ "
+                     f"by {g['action_diff']:.4f} on average, where their error against the "
+                     f"expert is {e['fp32']:.4f} (fp32) and {e['bf16']:.4f} (bf16). With the "
+                     f"trained model's own chunk lengths: {g['ms_per_chunk']['fp32']:.1f} "
+                     f"(fp32) and {g['ms_per_chunk']['bf16']:.1f} (bf16) CPU ms per chunk.")
     for cfg in ("tiny", "mini"):
-        x = by.get((cfg, "lean", 1))
-        if x:
+        for decoder in ("lean", "lean-bf16"):
+            x = by.get((cfg, decoder, 1))
+            if not x:
+                continue
             prefill = x["one_token_chunk_cpu_ms"] - x["vq_encode_cpu_ms"]
             decode = x["cpu_ms_per_token"] * (x["tokens"] - 1)
-            lines.append(f"- {cfg} (lean, CPU ms): VQ encode {x['vq_encode_cpu_ms']:.1f} + "
-                         f"prefill of {x['context_tokens']} context tokens and the first "
+            lines.append(f"- {cfg} ({decoder}, CPU ms): VQ encode {x['vq_encode_cpu_ms']:.1f} "
+                         f"+ prefill of {x['context_tokens']} context tokens and the first "
                          f"token {prefill:.1f} + {x['tokens'] - 1} more tokens {decode:.1f}.")
+        x = by.get((cfg, "lean", 1))
         if x and "token_ops" in x:
             share = x["token_matmul_cpu_ms"] / x["token_cpu_ms"]
             lines.append(f"- {cfg} (lean): one decode step is {x['token_ops']} torch ops in "

@@ -82,4 +82,43 @@ def test_lean_decoder_picks_the_same_tokens_as_the_hf_modules(policy_ckpt):
     lean.forward(agent.prefix.ids, 0)
     with torch.inference_mode():
         want = agent.model(input_ids=torch.tensor([agent.prefix.ids + ctx])).logits[:, -1]
-    assert torch.allclose(lean.forward(ctx, len(agent.prefix)), want, atol=1e-4)
+    # the lean head computes the FAST and <eoa> rows alone
+    assert lean.logit_ids == sorted([*agent.vocab.action_ids(), agent.vocab.eoa])
+    assert torch.allclose(lean.forward(ctx, len(agent.prefix)), want[:, lean.logit_ids],
+                          atol=1e-4)
+    # one token at a time from the same start gives the prefill's logits too
+    for k, token in enumerate(ctx):
+        got = lean.forward([token], len(agent.prefix) + k)
+    assert torch.allclose(got, want[:, lean.logit_ids], atol=1e-4)
+
+
+@pytest.mark.parametrize("decoder", ["lean", "hf"])
+def test_min_action_tokens_holds_eoa_back(policy_ckpt, decoder):
+    frame = np.random.default_rng(2).integers(0, 255, (128, 128, 3), dtype=np.uint8)
+    agent = FlowVLAPolicy(checkpoint=policy_ckpt, max_action_tokens=12, decoder=decoder)
+    agent.min_action_tokens = 12
+    agent.reset("push the red square right", {})
+    agent.act({"agentview_rgb": frame, "eye_in_hand_rgb": frame, "proprio": np.zeros(8)})
+    assert len(agent.last_tokens) == 12
+
+
+def test_bf16_prefill_stays_near_fp32_and_decodes_in_fp32(policy_ckpt):
+    fp32 = FlowVLAPolicy(checkpoint=policy_ckpt).lean
+    bf16 = FlowVLAPolicy(checkpoint=policy_ckpt, prefill="bf16").lean
+    assert bf16.prefill_layers[0][1].dtype == torch.bfloat16
+    assert bf16.layers[0][1].dtype == torch.float32  # one-token steps
+    ctx = list(range(3, 60))
+    want, got = fp32.forward(ctx, 0), bf16.forward(ctx, 0)
+    assert got.dtype == torch.float32 and not torch.equal(got, want)
+    assert torch.allclose(got, want, atol=0.05 * want.abs().max().item())
+    # the cache it leaves is fp32, and a decode step reads it as fp32 does
+    assert bf16.kv_cache.dtype == torch.float32
+    assert torch.allclose(bf16.forward([7], len(ctx)), fp32.forward([7], len(ctx)),
+                          atol=0.05 * want.abs().max().item())
+
+
+def test_bad_prefill_settings_are_refused(policy_ckpt):
+    with pytest.raises(ValueError, match="prefill must be one of"):
+        FlowVLAPolicy(checkpoint=policy_ckpt, prefill="int8")
+    with pytest.raises(ValueError, match="needs decoder='lean'"):
+        FlowVLAPolicy(checkpoint=policy_ckpt, prefill="bf16", decoder="hf")

@@ -5,11 +5,14 @@ the same span functions as training. The ``BOS L`` prefix is run once per episod
 KV cache kept; each ``act`` crops the cache back to the prefix, runs the rest in one
 forward pass and decodes greedily token by token. By default (``decoder="lean"``) that
 runs through ``LeanLlama``: the checkpoint's own Llama weights in a static KV cache, about
-fifteen fused torch ops a layer (HF's module stack costs ~3 ms a token in Python overhead
-here, ``generate()`` more). ``decoder="hf"`` runs the HF module over ``past_key_values``;
-both pick the same tokens (``tests/test_flowvla_policy.py``). ``ActionOnly`` (an HF
+twenty torch ops a layer (HF's module stack costs ~3 ms a token in Python overhead here,
+``generate()`` more), with a head that computes only the FAST and ``<eoa>`` logits.
+``decoder="hf"`` runs the HF module over ``past_key_values``; both pick the same tokens
+(``tests/test_flowvla_policy.py``). ``prefill="bf16"`` runs the context's matmuls in
+bfloat16 (see ``LeanLlama``); it may pick other tokens than fp32. ``ActionOnly`` (an HF
 ``LogitsProcessor``, so ``generate()`` can use it too) allows only FAST tokens and
-``<eoa>`` (not ``<eoa>`` first: a chunk has at least one token). The tokens are
+``<eoa>`` (``<eoa>`` not before ``min_action_tokens``, 1: a chunk has at least one
+token). The tokens are
 FAST-decoded (which de-normalises them), clipped to the action box, and the first
 ``execute`` steps are returned for the runner to run open loop.
 """
@@ -46,16 +49,27 @@ class ActionOnly(LogitsProcessor):
         return scores + self.mask.to(scores.device, scores.dtype)
 
 
+PREFILL_DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16}
+
+
 class LeanLlama:
     """Inference-only forward of a ``LlamaForCausalLM`` (RMSNorm, RoPE, SwiGLU, no biases)
     over a static KV cache: the same weights and arithmetic as HF's modules, fewer ops.
 
     ``forward(ids, start)`` runs ``ids`` at positions ``start..`` (attending to the cached
-    ``0..start-1``), stores their keys and values, and returns the last position's logits.
-    Cropping the cache is just calling with a smaller ``start``.
+    ``0..start-1``), stores their keys and values, and returns the last position's logits,
+    over ``logit_ids`` only if given (the head's other rows are never computed). Cropping
+    the cache is just calling with a smaller ``start``.
+
+    ``prefill="bf16"`` runs the matmuls of multi-token calls (the context after each new
+    frame) on bfloat16 copies of the weights, as ``torch.autocast`` does in bf16 training:
+    the residual stream, norms, RoPE, attention and the KV cache stay fp32. AMX makes
+    those matmuls ~3x faster here; one-row decode matmuls stay fp32, where torch's bf16
+    kernels are slower.
     """
 
-    def __init__(self, model: LlamaForCausalLM):
+    def __init__(self, model: LlamaForCausalLM, logit_ids: list[int] | None = None,
+                 prefill: str = "fp32"):
         c = model.config
         self.n_heads, self.n_kv = c.num_attention_heads, c.num_key_value_heads
         self.head_dim = getattr(c, "head_dim", None) or c.hidden_size // self.n_heads
@@ -81,25 +95,36 @@ class LeanLlama:
                 f.down_proj.weight.detach().T.contiguous(),
             ))
         self.norm = m.norm.weight.detach()
-        self.head = model.lm_head.weight.detach().T.contiguous()
+        head = model.lm_head.weight.detach()
+        self.logit_ids = logit_ids
+        self.head = (head if logit_ids is None else head[logit_ids]).T.contiguous()
         inv_freq = m.rotary_emb.inv_freq.detach().float()
         freqs = torch.outer(torch.arange(self.max_len, dtype=torch.float32), inv_freq)
         emb = torch.cat([freqs, freqs], dim=-1)
         scale = float(getattr(m.rotary_emb, "attention_scaling", 1.0))
         cos, sin = emb.cos() * scale, emb.sin() * scale
-        # RoPE on q, k and v at once in four ops, x * cos + x[perm] * sin: x[perm] * sin is
+        # RoPE on q, k and v at once, x * cos + x.roll(half) * sin: the roll times sin is
         # HF's rotate_half(x) * sin with the sign folded into sin, and v's rows (cos 1,
         # sin 0) leave v as it was. Decoding one token is bound by the count of ops.
-        half = self.head_dim // 2
-        self.perm = torch.cat([torch.arange(half, self.head_dim), torch.arange(half)])
-        signed = torch.cat([-sin[:, :half], sin[:, half:]], dim=-1)
+        self.half = self.head_dim // 2
+        signed = torch.cat([-sin[:, :self.half], sin[:, self.half:]], dim=-1)
         self.cos = torch.stack([cos, cos, torch.ones_like(cos)])  # (3, max_len, head_dim)
         self.sin = torch.stack([signed, signed, torch.zeros_like(sin)])
+        # row i of the causal mask: 0 up to column i, -inf after; rows start..end-1 are
+        # the mask of tokens at start..end-1 over the cache's 0..end-1
+        self.causal = torch.full((self.max_len, self.max_len), float("-inf")).triu(1)
         # a layer's keys and values side by side, so that one write stores both
         self.kv_cache = torch.zeros((len(self.layers), self.n_heads, 2, self.max_len,
                                      self.head_dim), dtype=self.embed.dtype)
         self.ff = self.layers[0][5].shape[0]
         self.scale = self.head_dim ** -0.5
+        if prefill not in PREFILL_DTYPES:
+            raise ValueError(f"prefill must be one of {list(PREFILL_DTYPES)}, got {prefill!r}")
+        low = PREFILL_DTYPES[prefill]
+        self.prefill_layers = [(w_in, w_qkv.to(low), w_o.to(low), w_post, w_gu.to(low),
+                                w_down.to(low))
+                               for w_in, w_qkv, w_o, w_post, w_gu, w_down in self.layers]
+        self.prefill_head = self.head.to(low)
 
     @torch.inference_mode()
     def forward(self, ids: list[int], start: int) -> torch.Tensor:
@@ -107,30 +132,34 @@ class LeanLlama:
         end = start + n
         if end > self.max_len:
             raise ValueError(f"context of {end} tokens exceeds max_positions {self.max_len}")
-        h, d, nh, hd = self.n_heads, self.dim, self.n_heads, self.head_dim
-        x = self.embed[torch.tensor(ids)]  # (n, d)
+        d, nh, hd, ff, rms = self.dim, self.n_heads, self.head_dim, self.ff, \
+            torch.nn.functional.rms_norm
+        if n == 1:
+            x, layers, head = self.embed[ids[0]:ids[0] + 1], self.layers, self.head
+        else:
+            x, layers, head = self.embed[torch.tensor(ids)], self.prefill_layers, \
+                self.prefill_head
+
+        def project(x: torch.Tensor, y: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+            """x + y @ w, with y cast to w's dtype; a bf16 product promotes back to fp32"""
+            return torch.addmm(x, y, w) if w.dtype == x.dtype else x + y.to(w.dtype) @ w
+
         cos, sin = self.cos[:, start:end], self.sin[:, start:end]
-        mask = None
-        if n > 1:  # causal within the new tokens; everything cached is visible
-            mask = torch.ones(n, end, dtype=torch.bool).tril(start)
-        for i, (w_in, w_qkv, w_o, w_post, w_gu, w_down) in enumerate(self.layers):
-            y = torch.nn.functional.rms_norm(x, (d,), w_in, self.eps)
+        mask = self.causal[start:end, :end].expand(nh, n, end)
+        for i, (w_in, w_qkv, w_o, w_post, w_gu, w_down) in enumerate(layers):
+            y = rms(x, (d,), w_in, self.eps).to(w_qkv.dtype)
             qkv = (y @ w_qkv).view(n, 3, nh, hd).permute(2, 1, 0, 3)  # (nh, 3, n, hd)
-            qkv = qkv * cos + qkv[..., self.perm] * sin
+            qkv = qkv * cos + qkv.roll(self.half, -1) * sin
             cache = self.kv_cache[i]
             cache[:, :, start:end] = qkv[:, 1:]
-            q, keys, values = qkv[:, 0], cache[:, 0, :end], cache[:, 1, :end]
-            if n == 1:  # one query: plain softmax attention beats SDPA's CPU math path
-                att = torch.softmax((q @ keys.transpose(1, 2)) * self.scale, dim=-1) @ values
-            else:
-                att = torch.nn.functional.scaled_dot_product_attention(
-                    q, keys, values, attn_mask=mask)
-            x = x + att.transpose(0, 1).reshape(n, h * hd) @ w_o
-            y = torch.nn.functional.rms_norm(x, (d,), w_post, self.eps)
-            gate, up = (y @ w_gu).split(self.ff, dim=-1)
-            x = x + (torch.nn.functional.silu(gate) * up) @ w_down
-        x = torch.nn.functional.rms_norm(x[-1:], (d,), self.norm, self.eps)
-        return x @ self.head  # (1, vocab)
+            scores = torch.baddbmm(mask, qkv[:, 0], cache[:, 0, :end].transpose(1, 2),
+                                   alpha=self.scale)
+            att = torch.softmax(scores, dim=-1) @ cache[:, 1, :end]  # (nh, n, hd)
+            x = project(x, att.transpose(0, 1).reshape(n, d), w_o)
+            gate_up = rms(x, (d,), w_post, self.eps).to(w_gu.dtype) @ w_gu
+            x = project(x, torch.nn.functional.silu(gate_up[:, :ff]) * gate_up[:, ff:], w_down)
+        y = rms(x[-1:], (d,), self.norm, self.eps)
+        return (y.to(head.dtype) @ head).float()  # (1, len(logit_ids))
 
 
 class FlowVLAPolicy:
@@ -140,16 +169,20 @@ class FlowVLAPolicy:
 
     def __init__(self, checkpoint: Path | None = None, mode: str | None = None,
                  execute: int | None = None, max_action_tokens: int = 64,
-                 threads: int | None = 1, decoder: str = "lean"):
+                 threads: int | None = 1, decoder: str = "lean", prefill: str = "fp32"):
         if checkpoint is None:
             raise ValueError("the FlowVLA agent needs a checkpoint: a stage-2 checkpoint "
                              "directory (flowvla-bench train --stage 2 ... writes <out>/last)")
         if decoder not in ("lean", "hf"):
             raise ValueError(f"decoder must be 'lean' or 'hf', got {decoder!r}")
+        if prefill != "fp32" and decoder != "lean":
+            raise ValueError(f"prefill={prefill!r} needs decoder='lean'")
         if threads:
             torch.set_num_threads(threads)
         self.model, self.cfg, self.vocab, data = load_checkpoint(checkpoint)
-        self.lean = LeanLlama(self.model) if decoder == "lean" else None
+        # the lean head computes only the logits decoding can pick: FAST tokens and <eoa>
+        self.allowed = sorted([*self.vocab.action_ids(), self.vocab.eoa])
+        self.lean = LeanLlama(self.model, self.allowed, prefill) if decoder == "lean" else None
         meta = data["meta"]
         if data["stage"] != 2:
             raise CheckpointError(f"{checkpoint}: a stage-{data['stage']} checkpoint; the "
@@ -170,8 +203,9 @@ class FlowVLAPolicy:
         if not 1 <= self.execute <= self.fast.chunk:
             raise ValueError(f"execute must be in 1..{self.fast.chunk}, got {execute}")
         self.max_action_tokens = max_action_tokens
-        # The first token may not be <eoa>: a chunk has at least one FAST token.
-        self.first = ActionOnly(self.vocab.action_ids(), self.vocab.size)
+        # <eoa> may not come before min_action_tokens: a chunk has at least one FAST token.
+        self.min_action_tokens = 1
+        self.no_eoa = ActionOnly(self.vocab.action_ids(), self.vocab.size)
         self.processor = ActionOnly([*self.vocab.action_ids(), self.vocab.eoa], self.vocab.size)
         self.fallbacks = 0
         self.last_tokens: list[int] = []
@@ -206,12 +240,18 @@ class FlowVLAPolicy:
         """Greedy action tokens after ``prefix + context`` (which ends with ``<boa>``)."""
         if self.lean is not None:
             pos = len(self.prefix)
+            eoa = self.allowed.index(self.vocab.eoa)
 
             def step(ids: list[int]) -> torch.Tensor:
                 nonlocal pos
                 logits = self.lean.forward(ids, pos)
                 pos += len(ids)
                 return logits
+
+            def pick(logits: torch.Tensor, eoa_allowed: bool) -> int:
+                if not eoa_allowed:
+                    logits[0, eoa] = float("-inf")
+                return self.allowed[int(logits.argmax())]
         else:
             extra = self.cache.get_seq_length() - len(self.prefix)
             if extra:  # negative: "remove this many" in both transformers 4.x and 5.x
@@ -220,10 +260,14 @@ class FlowVLAPolicy:
             def step(ids: list[int]) -> torch.Tensor:
                 return self.model(input_ids=torch.tensor([ids]), **{CACHE_KW: self.cache},
                                   use_cache=True).logits[:, -1]
+
+            def pick(logits: torch.Tensor, eoa_allowed: bool) -> int:
+                processor = self.processor if eoa_allowed else self.no_eoa
+                return int(processor(None, logits).argmax(-1))
         logits = step(context)
         out: list[int] = []
         for i in range(self.max_action_tokens):
-            token = int((self.processor if i else self.first)(None, logits).argmax(-1))
+            token = pick(logits, i >= self.min_action_tokens)
             if token == self.vocab.eoa:
                 break
             out.append(token)
