@@ -13,7 +13,8 @@ decode; per token = (t(N) - t(1)) / (N - 1). The decoders run side by side: ``le
 (the default, ``LeanLlama``), ``lean`` with ``prefill="bf16"``, and ``hf`` (HF's modules
 over ``past_key_values``). Times are medians, as wall time and as this process's CPU time
 (contention inflates it far less); the parts (VQ encode, prefill) are timed alone. Each
-thread count runs in its own process.
+thread count runs in its own process, where the decoders take turns call by call, so their
+ratios hold even while the shared host drifts.
 
 ``--checkpoint`` (a trained stage-2 checkpoint) adds what bf16 prefill changes: fp32 and
 bf16 agents act side by side on the keyframes of the first demo of every ``--data`` file
@@ -66,13 +67,15 @@ def mean_fast_tokens(fast: FASTTokenizer, data: Path) -> float:
 def timed(fn, repeats: int) -> tuple[float, float]:
     """Median (wall, CPU) ms per call."""
     fn()  # warm-up
-    walls, cpus = [], []
-    for _ in range(repeats):
-        t, c = time.perf_counter(), time.process_time()
-        fn()
-        walls.append(time.perf_counter() - t)
-        cpus.append(time.process_time() - c)
-    return statistics.median(walls) * 1000, statistics.median(cpus) * 1000
+    samples = [sample(fn) for _ in range(repeats)]
+    return tuple(statistics.median(x) for x in zip(*samples, strict=True))
+
+
+def sample(fn) -> tuple[float, float]:
+    """(wall, CPU) ms of one call."""
+    t, c = time.perf_counter(), time.process_time()
+    fn()
+    return (time.perf_counter() - t) * 1000, (time.process_time() - c) * 1000
 
 
 def token_anatomy(lean, pos: int, repeats: int) -> dict:
@@ -99,35 +102,54 @@ def token_anatomy(lean, pos: int, repeats: int) -> dict:
     return {"token_ops": ops, "token_cpu_ms": step[1], "token_matmul_cpu_ms": mm[1]}
 
 
-def measure(ckpt: str, decoder: str, threads: int, n_tok: int, repeats: int) -> dict:
-    """One agent in this (fresh) process: chunk, per-token and per-part times, peak RSS."""
+def measure(ckpt: str, decoders: list[str], threads: int, n_tok: int, repeats: int
+            ) -> list[dict]:
+    """One agent per decoder in this (fresh) process, timed in turns, so that each repeat
+    of every decoder sees the same spell of the shared host: chunk, per-token and per-part
+    times, and the process's peak RSS with all of them loaded."""
     from _common import peak_rss_mb
 
-    agent = FlowVLAPolicy(checkpoint=Path(ckpt), threads=threads, **DECODERS[decoder])
-    cfg, vq = agent.cfg, agent.vq
     frame = np.random.default_rng(0).integers(0, 255, (128, 128, 3), dtype=np.uint8)
     obs = {"agentview_rgb": frame, "eye_in_hand_rgb": frame, "proprio": np.zeros(8)}
-    agent.min_action_tokens = n_tok  # no <eoa> before n_tok: exactly n_tok tokens
-    agent.reset(INSTRUCTION, {})
-    for _ in range(cfg.history):  # a full history window, as mid-episode
-        agent.max_action_tokens = n_tok
+    agents = {}
+    for decoder in decoders:
+        agent = FlowVLAPolicy(checkpoint=Path(ckpt), threads=threads, **DECODERS[decoder])
+        agent.min_action_tokens = agent.max_action_tokens = n_tok  # exactly n_tok tokens
+        agent.reset(INSTRUCTION, {})
+        for _ in range(agent.cfg.history + 1):  # a full history window, as mid-episode
+            agent.act(obs)
+        agents[decoder] = agent
+    # every timed call starts from the same history, so the context never changes
+    history = {d: list(agent.history) for d, agent in agents.items()}
+
+    def one_token_chunk(agent) -> None:
+        agent.max_action_tokens = 1
         agent.act(obs)
-    past = agent.history[-(cfg.history - 1):] if cfg.history > 1 else []
-    context = len(agent.prefix) + sum(map(len, past)) + vq.tokens_per_image + 3
-    agent.max_action_tokens = n_tok
-    chunk = timed(lambda: agent.act(obs), repeats)
-    agent.max_action_tokens = 1
-    one = timed(lambda: agent.act(obs), repeats)
-    vq_ms = timed(lambda: agent._observation(obs), repeats)
-    per_tok = [(c - o) / max(n_tok - 1, 1) for c, o in zip(chunk, one, strict=True)]
-    anatomy = token_anatomy(agent.lean, context, repeats) if agent.lean is not None else {}
-    return {**anatomy, "decoder": decoder, "threads": threads, "history": cfg.history,
-            "context_tokens": context, "tokens": n_tok,
-            "ms_per_chunk": chunk[0], "cpu_ms_per_chunk": chunk[1],
-            "ms_per_token": per_tok[0], "cpu_ms_per_token": per_tok[1],
-            "vq_encode_ms": vq_ms[0], "vq_encode_cpu_ms": vq_ms[1],
-            "one_token_chunk_ms": one[0], "one_token_chunk_cpu_ms": one[1],
-            "peak_rss_mb": peak_rss_mb()}
+        agent.max_action_tokens = n_tok
+    parts = {"chunk": lambda a: a.act(obs), "one": one_token_chunk,
+             "vq": lambda a: a._observation(obs)}
+    times = {(d, p): [] for d in agents for p in parts}
+    for _ in range(repeats):
+        for d, agent in agents.items():
+            for p, fn in parts.items():
+                agent.history = list(history[d])
+                times[d, p].append(sample(lambda fn=fn, agent=agent: fn(agent)))
+    rows = []
+    for d, agent in agents.items():
+        (chunk, chunk_cpu), (one, one_cpu), (vq, vq_cpu) = (
+            [statistics.median(x) for x in zip(*times[d, p], strict=True)] for p in parts)
+        past = agent.history[-(agent.cfg.history - 1):] if agent.cfg.history > 1 else []
+        context = len(agent.prefix) + sum(map(len, past)) + agent.vq.tokens_per_image + 3
+        anatomy = token_anatomy(agent.lean, context, repeats) if d == "lean" else {}
+        rows.append({**anatomy, "decoder": d, "threads": threads, "history": agent.cfg.history,
+                     "context_tokens": context, "tokens": n_tok,
+                     "ms_per_chunk": chunk, "cpu_ms_per_chunk": chunk_cpu,
+                     "ms_per_token": (chunk - one) / max(n_tok - 1, 1),
+                     "cpu_ms_per_token": (chunk_cpu - one_cpu) / max(n_tok - 1, 1),
+                     "vq_encode_ms": vq, "vq_encode_cpu_ms": vq_cpu,
+                     "one_token_chunk_ms": one, "one_token_chunk_cpu_ms": one_cpu,
+                     "peak_rss_mb": peak_rss_mb(), "agents_loaded": len(agents)})
+    return rows
 
 
 def prefill_agreement(ckpt: str, data: str, repeats: int) -> dict:
@@ -224,13 +246,13 @@ def main() -> None:
             "vq_hash": checkpoint_hash(vq_dir), "fast_hash": checkpoint_hash(fast_dir),
             "proprio_q01": [0.0] * 8, "proprio_q99": [1.0] * 8})
         for threads in (int(t) for t in a.threads.split(",")):
-            for decoder in a.decoders.split(","):
-                with ProcessPoolExecutor(1, mp_context=ctx) as pool:
-                    r = pool.submit(measure, str(ckpt), decoder, threads, n_tok,
-                                    a.repeats).result()
+            with ProcessPoolExecutor(1, mp_context=ctx) as pool:
+                measured = pool.submit(measure, str(ckpt), a.decoders.split(","), threads,
+                                       n_tok, a.repeats).result()
+            for r in measured:
                 r.update(config=name, params_m=n_params(model) / 1e6)
                 rows.append(r)
-                print(f"| {name} | {r['params_m']:.2f}M | {decoder} | {r['history']} | "
+                print(f"| {name} | {r['params_m']:.2f}M | {r['decoder']} | {r['history']} | "
                       f"{r['context_tokens']} | {threads} | {r['ms_per_chunk']:.1f} | "
                       f"{r['cpu_ms_per_chunk']:.1f} | {r['cpu_ms_per_token']:.2f} | "
                       f"{r['vq_encode_cpu_ms']:.1f} |")
