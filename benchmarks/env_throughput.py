@@ -87,8 +87,8 @@ def measure(case: str, size: int, steps: int) -> dict:
     import mujoco
 
     env = _make(case, size)
-    actions = iter(np.random.default_rng(0).uniform(-0.3, 0.3, (steps + 20, 7)))
-    wall, cpu = timed(lambda: env.step(next(actions)), steps, warmup=10)
+    replay = iter(actions(steps))
+    wall, cpu = timed(lambda: env.step(next(replay)), steps, warmup=10)
     out = {"steps": steps, "ms_per_step": wall * 1e3, "cpu_ms_per_step": cpu * 1e3}
     if case == "ours_hull":  # what each camera costs alone, and both drawn together
         cams = ["agentview", "robot0_eye_in_hand"]
@@ -111,29 +111,31 @@ def measure(case: str, size: int, steps: int) -> dict:
     return out
 
 
-PAIRED = {"stock_cams": 8, "ours_hull": 80}  # steps per segment: about 1 s each
+PAIRED = {"stock_cams": 8, "ours_hull": 150}  # steps per segment: about 1 and 1.5 s
+
+
+def actions(steps: int) -> np.ndarray:
+    """The random actions every timed run replays from its reset: the same states each
+    time (a fresh draw per run moved ours' step time by about 8% from run to run)."""
+    return np.random.default_rng(0).uniform(-0.3, 0.3, (steps + 20, 7))
 
 
 def paired_worker(case: str, size: int, conn) -> None:
     """Keeps one env alive and, for each ``n`` received, resets it and times steps 10 to
-    ``10 + n`` (the states ``measure`` times: thousands of random steps in a row would
-    drive the arm into contact-heavy states that no round sees)."""
+    ``10 + n`` of ``actions``: the states ``measure`` times."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     from _common import quiet_logs, timed
 
     quiet_logs()
     env = _make(case, size)
-    rng = np.random.default_rng(0)
-
-    def step():
-        env.step(rng.uniform(-0.3, 0.3, 7))
     conn.send("ready")
     while (n := conn.recv()) is not None:
         if case.startswith("stock"):
             env.reset()
         else:
             env.reset(seed=0, options={"init_state": 0})
-        conn.send(timed(step, n, warmup=10))
+        replay = iter(actions(n))
+        conn.send(timed(lambda replay=replay: env.step(next(replay)), n, warmup=10))
     env.close()
 
 
