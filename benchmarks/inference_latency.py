@@ -144,6 +144,8 @@ def measure(ckpt: str, decoders: list[str], threads: int, n_tok: int, repeats: i
         rows.append({**anatomy, "decoder": d, "threads": threads, "history": agent.cfg.history,
                      "context_tokens": context, "tokens": n_tok,
                      "ms_per_chunk": chunk, "cpu_ms_per_chunk": chunk_cpu,
+                     # the fastest repeat: the chunk on the host's quietest spell
+                     "best_cpu_ms_per_chunk": min(c for _, c in times[d, "chunk"]),
                      "ms_per_token": (chunk - one) / max(n_tok - 1, 1),
                      "cpu_ms_per_token": (chunk_cpu - one_cpu) / max(n_tok - 1, 1),
                      "vq_encode_ms": vq, "vq_encode_cpu_ms": vq_cpu,
@@ -232,8 +234,8 @@ def main() -> None:
           f"{n_tok} tokens per chunk, median of {a.repeats}, load "
           f"{info['load_avg_start'][0]:.1f})\n")
     print("| config | params | decoder | history | context tokens | threads | ms / chunk "
-          "(wall) | ms / chunk (CPU) | ms / token (CPU) | VQ encode (CPU) |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "(wall) | ms / chunk (CPU) | best (CPU) | ms / token (CPU) | VQ encode (CPU) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     vocab = Vocabulary(fit_text_tokenizer([INSTRUCTION]), vq.codebook_size, fast.vocab_size)
     rows = []
     ctx = multiprocessing.get_context("spawn")
@@ -254,7 +256,8 @@ def main() -> None:
                 rows.append(r)
                 print(f"| {name} | {r['params_m']:.2f}M | {r['decoder']} | {r['history']} | "
                       f"{r['context_tokens']} | {threads} | {r['ms_per_chunk']:.1f} | "
-                      f"{r['cpu_ms_per_chunk']:.1f} | {r['cpu_ms_per_token']:.2f} | "
+                      f"{r['cpu_ms_per_chunk']:.1f} | {r['best_cpu_ms_per_chunk']:.1f} | "
+                      f"{r['cpu_ms_per_token']:.2f} | "
                       f"{r['vq_encode_cpu_ms']:.1f} |")
     lean_mini = [r for r in rows if r["config"] == "mini" and r["decoder"] == "lean"
                  and r["threads"] == 1]
@@ -263,7 +266,8 @@ def main() -> None:
     if lean_mini:
         record["target"] = {"what": "mini, 1 core, ms per chunk <= 15",
                             "ms": lean_mini[0]["ms_per_chunk"],
-                            "cpu_ms": lean_mini[0]["cpu_ms_per_chunk"], "goal": 15.0}
+                            "cpu_ms": lean_mini[0]["cpu_ms_per_chunk"],
+                            "best_cpu_ms": lean_mini[0]["best_cpu_ms_per_chunk"], "goal": 15.0}
     if a.checkpoint:
         with ProcessPoolExecutor(1, mp_context=ctx) as pool:
             record["bf16_prefill"] = pool.submit(prefill_agreement, a.checkpoint, a.data,

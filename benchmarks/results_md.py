@@ -154,19 +154,23 @@ def train_section(r: dict) -> list[str]:
 def latency_section(r: dict) -> list[str]:
     rows = [[x["config"], f"{x['params_m']:.2f}M", x["decoder"], str(x["history"]),
              str(x["context_tokens"]), str(x["threads"]), f"{x['ms_per_chunk']:.1f}",
-             f"{x['cpu_ms_per_chunk']:.1f}", f"{x['cpu_ms_per_token']:.2f}",
+             f"{x['cpu_ms_per_chunk']:.1f}", f"{x['best_cpu_ms_per_chunk']:.1f}"
+             if "best_cpu_ms_per_chunk" in x else "-", f"{x['cpu_ms_per_token']:.2f}",
              f"{x['vq_encode_cpu_ms']:.1f}", f"{x['one_token_chunk_cpu_ms']:.1f}",
              f"{x['peak_rss_mb']:.0f}"] for x in r["rows"]]
     lines = [f"## Inference latency (`inference_latency.py`, {r['tokens_per_chunk']} tokens "
              "per chunk)", "", _machine(r["machine"]), "",
              *_table(["config", "params", "decoder", "history", "context tokens", "threads",
-                      "ms / chunk (wall)", "ms / chunk (CPU)", "ms / token (CPU)",
+                      "ms / chunk (wall)", "ms / chunk (CPU)", "fastest chunk (CPU)",
+                      "ms / token (CPU)",
                       "VQ encode (CPU ms)", "1-token chunk (CPU ms)", "peak RSS (MiB)"], rows),
              ""]
     t = r.get("target")
     if t:
+        best = (f" (the fastest of the {r['repeats']} repeats: {t['best_cpu_ms']:.1f})"
+                if "best_cpu_ms" in t else "")
         lines.append(f"- Target: {t['what']}: **{t['ms']:.1f} ms** wall, {t['cpu_ms']:.1f} ms "
-                     f"CPU: {_verdict(t['cpu_ms'], t['goal'], False)}.")
+                     f"CPU{best}: {_verdict(t['cpu_ms'], t['goal'], False)}.")
     by = {(x["config"], x["decoder"], x["threads"]): x for x in r["rows"]}
     bf16 = by.get(("mini", "lean-bf16", 1))
     if t and bf16:

@@ -4,14 +4,15 @@ robosuite runs its controller stack on every physics substep (25 per 20 Hz step)
 that time is Python glue: site names looked up again on every call, ``action_limits``
 rebuilt three times per substep, Jacobians computed twice, dictionaries walked. Between
 two policy steps the goal does not change, so ``LeanArmControl.substep`` replays exactly
-what robosuite computes on those substeps (``FixedBaseRobot.control`` ->
+what robosuite computes on every substep (``FixedBaseRobot.control`` ->
 ``CompositeController.run_controller`` -> ``OperationalSpaceController.run_controller``
 and ``SimpleGripController.run_controller``), with ids looked up once and what depends only
 on the goal and the welded base computed once per policy step (``new_goal``): the same
 numpy and numba calls on arrays of the same shapes and memory layouts (numba's BLAS sums
 in another order for another layout), in the same order, so the torques and every later
 state are bit-identical (``tests/test_render_paths.py`` checks it).
-Policy steps (a new goal) still go through robosuite itself.
+A policy step sets its new goal through robosuite's own controllers (``set_goal``) and
+then runs as a substep.
 
 Only the configuration this was written against is accelerated (``LeanArmControl.supports``);
 any other falls back to robosuite's own path.
@@ -83,6 +84,22 @@ class LeanArmControl:
                 and osc.lite_physics and grip.interpolator is None and grip.use_action_scaling
                 and grip.goal_qvel is not None)
 
+    def set_goal(self, action: np.ndarray) -> None:
+        """A policy step's new goal, as ``FixedBaseRobot.control`` sets it (its
+        ``CompositeController.update_state`` and ``set_goal``), then ``new_goal``; the
+        policy step's control itself is then a ``substep``. Left out: the proprioceptive
+        history ``control`` keeps (``recent_qpos``, ``recent_ee_pose``, ...), which only
+        robosuite's observables read (``robosuite_observables=True`` keeps robosuite's
+        whole path)."""
+        composite = self.robot.composite_controller
+        composite.update_state()
+        composite.set_goal(action)
+        self.new_goal()
+        # set_goal ran OperationalSpaceController.update, so robosuite's run_controller
+        # reuses what it stored (on the first step after a reset: what the controller
+        # computed when it was made); so does this step's control
+        self.control()
+
     def new_goal(self) -> None:
         """After robosuite's policy step: what stays fixed until the next one.
 
@@ -105,17 +122,21 @@ class LeanArmControl:
 
     def substep(self) -> None:
         """One non-policy control substep: writes ``ctrl`` (and the controllers' state)."""
+        self.update()
+        self.control()
+
+    def update(self) -> None:
+        """OperationalSpaceController.update, into the controller's own arrays."""
         d, m, osc = self.d, self.m, self.osc
         # OperationalSpaceController.update (new_update is set after every run); copies
         # that robosuite makes and never writes through are left out (same values)
         ref, jacp, jacr = self.ref_id, self.jacp, self.jacr
         mujoco.mj_jacSite(m, d, jacp, jacr, ref)
         qvel = d.qvel
-        xvelp, xvelr = np.dot(jacp, qvel), np.dot(jacr, qvel)
         osc.ref_pos[:] = d.site_xpos[ref]
         osc.ref_ori_mat[:, :] = d.site_xmat[ref].reshape([3, 3])
-        osc.ref_pos_vel[:] = xvelp
-        osc.ref_ori_vel[:] = xvelr
+        osc.ref_pos_vel[:] = np.dot(jacp, qvel)
+        osc.ref_ori_vel[:] = np.dot(jacr, qvel)
         arm = self.qvel_index
         osc.J_pos[:, :] = jacp[:, arm]
         osc.J_ori[:, :] = jacr[:, arm]
@@ -127,12 +148,22 @@ class LeanArmControl:
         # robosuite's m[idx, :][:, idx] comes out Fortran-ordered, and numba's BLAS calls
         # sum in another order for another layout: keep the layout, not just the values
         osc.mass_matrix = self.full_mass[arm][:, arm].copy(order="F")
+        # SimpleGripController.update
+        self.grip.joint_pos = d.qpos[self.grip_qpos].copy()
+        self.grip.joint_vel = qvel[self.grip_qvel].copy()
+
+    def control(self) -> None:
+        """OperationalSpaceController.run_controller on the controller's stored state, then
+        the gripper's and FixedBaseRobot.control's writes to ``ctrl``."""
+        d, osc = self.d, self.osc
         # OperationalSpaceController.run_controller. The base's velocity is exactly zero, and
         # -(v - 0.0) has the bits of -v
         ori_error = orientation_error(self.desired_world_ori, osc.ref_ori_mat)
         position_error = self.desired_world_pos - osc.ref_pos
-        desired_force = np.multiply(position_error, self.kp_pos) + np.multiply(-xvelp, self.kd_pos)
-        desired_torque = np.multiply(ori_error, self.kp_ori) + np.multiply(-xvelr, self.kd_ori)
+        desired_force = np.multiply(position_error, self.kp_pos) + \
+            np.multiply(-osc.ref_pos_vel, self.kd_pos)
+        desired_torque = np.multiply(ori_error, self.kp_ori) + \
+            np.multiply(-osc.ref_ori_vel, self.kd_ori)
         lambda_full, lambda_pos, lambda_ori, nullspace_matrix = opspace_matrices(
             osc.mass_matrix, osc.J_full, osc.J_pos, osc.J_ori)
         if osc.uncoupling:
@@ -140,15 +171,12 @@ class LeanArmControl:
                                                np.dot(lambda_ori, desired_torque)])
         else:
             decoupled_wrench = np.dot(lambda_full, np.concatenate([desired_force, desired_torque]))
-        torques = np.dot(osc.J_full.T, decoupled_wrench) + d.qfrc_bias[arm]
+        torques = np.dot(osc.J_full.T, decoupled_wrench) + d.qfrc_bias[self.qvel_index]
         torques += nullspace_torques(osc.mass_matrix, nullspace_matrix, osc.initial_joint,
                                      osc.joint_pos, osc.joint_vel)
         osc.torques = torques
         osc.new_update = True
-        grip = self.grip
-        grip.joint_pos = d.qpos[self.grip_qpos].copy()
-        grip.joint_vel = qvel[self.grip_qvel].copy()
-        grip.vels = self.grip_vels
+        self.grip.vels = self.grip_vels
         # FixedBaseRobot.control: each enabled part's action, clipped to its ctrlrange
         # (the clip ufunc itself: np.clip's arithmetic without its Python wrapper)
         for controller, idx, low, high in self.parts:

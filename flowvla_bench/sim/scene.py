@@ -162,14 +162,17 @@ class BDDLScene(ManipulationEnv):
 
     # ------------------------------------------------------------------ stepping
     def _pre_action(self, action, policy_step=False):
-        if policy_step or self._lean is None or self.robosuite_observables:
+        if self.robosuite_observables:
             super()._pre_action(action, policy_step)
-            if policy_step:  # robosuite makes new controllers at every reset
-                lean = self._lean
-                if lean is None or not lean.serves(self):
-                    self._lean = LeanArmControl(self) if LeanArmControl.supports(self) else None
-                if self._lean is not None:
-                    self._lean.new_goal()
+            return
+        if policy_step:  # robosuite makes new controllers at every reset
+            lean = self._lean
+            if lean is None or not lean.serves(self):
+                self._lean = LeanArmControl(self) if LeanArmControl.supports(self) else None
+        if self._lean is None:
+            super()._pre_action(action, policy_step)
+        elif policy_step:
+            self._lean.set_goal(action)
         else:
             self._lean.substep()
 

@@ -5,8 +5,9 @@ the same span functions as training. The ``BOS L`` prefix is run once per episod
 KV cache kept; each ``act`` crops the cache back to the prefix, runs the rest in one
 forward pass and decodes greedily token by token. By default (``decoder="lean"``) that
 runs through ``LeanLlama``: the checkpoint's own Llama weights in a static KV cache, about
-twenty torch ops a layer (HF's module stack costs ~3 ms a token in Python overhead here,
-``generate()`` more), with a head that computes only the FAST and ``<eoa>`` logits.
+35 torch calls a layer, views included (HF's module stack costs ~3 ms a token in Python
+overhead here, ``generate()`` more), with a head that computes only the FAST and ``<eoa>``
+logits.
 ``decoder="hf"`` runs the HF module over ``past_key_values``; both pick the same tokens
 (``tests/test_flowvla_policy.py``). ``prefill="bf16"`` runs the context's matmuls in
 bfloat16 (see ``LeanLlama``); it may pick other tokens than fp32. ``ActionOnly`` (an HF
@@ -63,9 +64,9 @@ class LeanLlama:
 
     ``prefill="bf16"`` runs the matmuls of multi-token calls (the context after each new
     frame) on bfloat16 copies of the weights, as ``torch.autocast`` does in bf16 training:
-    the residual stream, norms, RoPE, attention and the KV cache stay fp32. AMX makes
-    those matmuls ~3x faster here; one-row decode matmuls stay fp32, where torch's bf16
-    kernels are slower.
+    the residual stream, norms, RoPE, attention and the KV cache stay fp32. On CPUs with
+    AMX those matmuls are faster (``benchmarks/inference_latency.py``); one-row decode
+    matmuls stay fp32, where torch's bf16 kernels are slower than fp32 ones.
     """
 
     def __init__(self, model: LlamaForCausalLM, logit_ids: list[int] | None = None,
@@ -110,9 +111,6 @@ class LeanLlama:
         signed = torch.cat([-sin[:, :self.half], sin[:, self.half:]], dim=-1)
         self.cos = torch.stack([cos, cos, torch.ones_like(cos)])  # (3, max_len, head_dim)
         self.sin = torch.stack([signed, signed, torch.zeros_like(sin)])
-        # row i of the causal mask: 0 up to column i, -inf after; rows start..end-1 are
-        # the mask of tokens at start..end-1 over the cache's 0..end-1
-        self.causal = torch.full((self.max_len, self.max_len), float("-inf")).triu(1)
         # a layer's keys and values side by side, so that one write stores both
         self.kv_cache = torch.zeros((len(self.layers), self.n_heads, 2, self.max_len,
                                      self.head_dim), dtype=self.embed.dtype)
@@ -145,7 +143,8 @@ class LeanLlama:
             return torch.addmm(x, y, w) if w.dtype == x.dtype else x + y.to(w.dtype) @ w
 
         cos, sin = self.cos[:, start:end], self.sin[:, start:end]
-        mask = self.causal[start:end, :end].expand(nh, n, end)
+        # causal: the token at start + i sees the cache up to start + i
+        mask = torch.full((n, end), float("-inf")).triu_(start + 1).expand(nh, n, end)
         for i, (w_in, w_qkv, w_o, w_post, w_gu, w_down) in enumerate(layers):
             y = rms(x, (d,), w_in, self.eps).to(w_qkv.dtype)
             qkv = (y @ w_qkv).view(n, 3, nh, hd).permute(2, 1, 0, 3)  # (nh, 3, n, hd)
