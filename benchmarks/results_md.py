@@ -110,6 +110,16 @@ def eval_section(r: dict) -> list[str]:
                      f"{_verdict(t['projected_min'], t['goal'], False)}; "
                      f"**{t['cpu_projected_min']:.0f} min** from CPU time on 2 idle cores: "
                      f"{_verdict(t['cpu_projected_min'], t['goal'], False)}.")
+        best = min((x for x in r["rows"] if x["agent"] == "flowvla"),
+                   key=lambda x: x["projected_protocol_min"])
+        f, p = best["step_fraction"], r["protocol"]
+        if f < 1:  # episodes that succeed end early: what an agent that never does costs
+            scale = sum(p["noop_steps"] + lim for lim in p["limits"].values()) / sum(
+                p["noop_steps"] + f * lim for lim in p["limits"].values())
+            lines.append(f"  Its episodes used {f:.0%} of the step limit (some succeeded and "
+                         f"ended early); an agent that never succeeds runs every episode to "
+                         f"its limit: {t['projected_min'] * scale:.0f} min wall, "
+                         f"{t['cpu_projected_min'] * scale:.0f} min CPU at the same rates.")
     cpu = {x["agent"]: x.get("cpu_ms_per_env_step") for x in r["rows"]}
     if cpu.get("flowvla") and cpu.get("random"):
         lines.append(f"- Where FlowVLA-mini's {cpu['flowvla']:.1f} CPU ms per env step go: "
