@@ -115,8 +115,9 @@ PAIRED = {"stock_cams": 8, "ours_hull": 150}  # steps per segment: about 1 and 1
 
 
 def actions(steps: int) -> np.ndarray:
-    """The random actions every timed run replays from its reset: the same states each
-    time (a fresh draw per run moved ours' step time by about 8% from run to run)."""
+    """The random actions every timed run replays from its reset, so that rounds and
+    paired segments time the same states (a fresh draw would time other ones: contacts
+    and arm poses change a step's cost)."""
     return np.random.default_rng(0).uniform(-0.3, 0.3, (steps + 20, 7))
 
 

@@ -11,8 +11,8 @@ on the goal and the welded base computed once per policy step (``new_goal``): th
 numpy and numba calls on arrays of the same shapes and memory layouts (numba's BLAS sums
 in another order for another layout), in the same order, so the torques and every later
 state are bit-identical (``tests/test_render_paths.py`` checks it).
-A policy step sets its new goal through robosuite's own controllers (``set_goal``) and
-then runs as a substep.
+A policy step sets its new goal through robosuite's own controllers (``set_goal``), then
+runs ``control`` on what they stored, as robosuite's ``run_controller`` does there.
 
 Only the configuration this was written against is accelerated (``LeanArmControl.supports``);
 any other falls back to robosuite's own path.
@@ -85,9 +85,9 @@ class LeanArmControl:
                 and grip.goal_qvel is not None)
 
     def set_goal(self, action: np.ndarray) -> None:
-        """A policy step's new goal, as ``FixedBaseRobot.control`` sets it (its
-        ``CompositeController.update_state`` and ``set_goal``), then ``new_goal``; the
-        policy step's control itself is then a ``substep``. Left out: the proprioceptive
+        """A policy step: its new goal, as ``FixedBaseRobot.control`` sets it (its
+        ``CompositeController.update_state`` and ``set_goal``), ``new_goal``, and its
+        control (``control``, on what ``set_goal`` stored). Left out: the proprioceptive
         history ``control`` keeps (``recent_qpos``, ``recent_ee_pose``, ...), which only
         robosuite's observables read (``robosuite_observables=True`` keeps robosuite's
         whole path)."""
@@ -101,7 +101,7 @@ class LeanArmControl:
         self.control()
 
     def new_goal(self) -> None:
-        """After robosuite's policy step: what stays fixed until the next one.
+        """After a policy step's ``set_goal``: what stays fixed until the next one.
 
         The base is welded to the world, so its frame has the same bits on every substep
         and its velocity is exactly zero; the goal changes only at policy steps. Everything

@@ -70,8 +70,9 @@ def _yaw_quat(yaw: float) -> np.ndarray:
 class BDDLScene(ManipulationEnv):
     """The physical scene of one task. Observations and spaces live in ``envs``.
 
-    Two speed-ups leave the physics bit-identical: control substeps between policy steps
-    run through ``LeanArmControl`` (robosuite's arithmetic without its Python glue), and
+    Two speed-ups leave the physics bit-identical: control substeps run through
+    ``LeanArmControl`` (robosuite's arithmetic without its Python glue; robosuite's own
+    controllers still set each policy step's goal), and
     robosuite's own observables, which nothing here reads, are not computed
     (``robosuite_observables = True`` restores both robosuite paths).
     """
