@@ -156,9 +156,7 @@ def measure(ckpt: str, decoders: list[str], threads: int, n_tok: int, repeats: i
 
 def prefill_agreement(ckpt: str, data: str, repeats: int) -> dict:
     """fp32 and bf16 prefill side by side on recorded demos (see the module docstring)."""
-    import h5py
-
-    from flowvla_bench.data.layout import demo_files, demo_names, read
+    from flowvla_bench.data.layout import IMAGE_OBS, demo_files, demo_names, open_dataset, read_demo
     from flowvla_bench.models.flowvla.dataset import PROPRIO_KEYS
 
     agents = {p: FlowVLAPolicy(checkpoint=Path(ckpt), prefill=p) for p in ("fp32", "bf16")}
@@ -166,19 +164,19 @@ def prefill_agreement(ckpt: str, data: str, repeats: int) -> dict:
     same_chunks, same, positions, diffs, errors = 0, 0, 0, [], {p: [] for p in agents}
     observations = []
     for path in demo_files(Path(data)):
-        with h5py.File(path, "r") as f:
+        with open_dataset(path) as f:
             instruction = str(f["data"].attrs["language_instruction"])
-            base = f"data/{demo_names(f)[0]}"
-            actions, kf = read(f, f"{base}/actions"), read(f, f"{base}/obs/keyframe_index")
-            proprio = np.concatenate([read(f, f"{base}/obs/{k}") for k in PROPRIO_KEYS], 1)
-            views = {k: read(f, f"{base}/obs/{k}") for k in ("agentview_rgb", "eye_in_hand_rgb")}
+            demo = read_demo(f, demo_names(f)[0])
+        actions, kf = demo["actions"], demo["obs"]["keyframe_index"]
+        proprio = np.concatenate([demo["obs"][k] for k in PROPRIO_KEYS], 1)
+        views = {k: demo["obs"][k] for k in IMAGE_OBS}
         for agent in agents.values():
             agent.reset(instruction, {})
         for t, start in enumerate(kf):
             if start + chunk > len(actions):
                 break
             obs = {k: v[t] for k, v in views.items()} | {"proprio": proprio[start]}
-            observations.append((instruction, obs))
+            observations.append(obs)
             out = {p: agent.act(obs) for p, agent in agents.items()}
             a, b = agents["fp32"].last_tokens, agents["bf16"].last_tokens
             same_chunks += a == b
@@ -189,10 +187,9 @@ def prefill_agreement(ckpt: str, data: str, repeats: int) -> dict:
                 errors[p].append(np.abs(out[p] - actions[start:start + chunk]).mean())
     timing = {}
     for p, agent in agents.items():  # the trained model's own chunk lengths, one core
-        instruction, _ = observations[0]
         agent.reset(instruction, {})
         frames = iter(observations * (repeats + 2))
-        timing[p] = timed(lambda a=agent, f=frames: a.act(next(f)[1]), repeats * 5)[1]
+        timing[p] = timed(lambda a=agent, f=frames: a.act(next(f)), repeats * 5)[1]
     return {"checkpoint": ckpt, "data": data, "chunks": len(diffs),
             "same_chunks": same_chunks / len(diffs), "same_tokens": same / max(positions, 1),
             "action_diff": float(np.mean(diffs)),
