@@ -99,7 +99,7 @@ def test_sample_chunks_come_from_the_keyframes_and_pad_with_the_last_action(suit
 def test_tiny_training_lowers_the_loss(agent, language, suite, tmp_path):
     args = tiny(agent, suite, tmp_path / "run", language=language)
     cfg = T.make_config(args)
-    samples = D.load_samples(demo_files(suite), cfg.image_size, cfg.chunk, cfg.execute)
+    samples = T.training_samples(cfg, demo_files(suite))
     norms = (D.Normaliser.fit(samples.actions), D.Normaliser.fit(samples.proprio))
     before = T.evaluation_loss(T.initial_network(cfg, samples.instructions, 0), samples, norms)
     net, data, meta = load_checkpoint(T.train(args))
@@ -172,6 +172,75 @@ def test_learned_language_refuses_an_unseen_instruction(suite, tmp_path):
     assert policy.act(obs).shape == (10, 7)
     with pytest.raises(ValueError, match="was not in the training data"):
         policy.reset("open the drawer", {})
+
+
+def test_rot6d_proprio_is_continuous_where_the_axis_angle_wraps():
+    """Two nearly equal orientations near a half turn have axis-angles 2 pi apart in
+    norm terms (opposite vectors); their rot6d features are nearly equal."""
+    from scipy.spatial.transform import Rotation
+
+    a = Rotation.from_rotvec([0.0, 0.0, np.pi - 1e-3]).as_rotvec()
+    b = Rotation.from_rotvec([0.0, 0.0, np.pi + 1e-3]).as_rotvec()  # wraps to -(pi - 1e-3)
+    raw = np.stack([np.r_[0.1, 0.2, 0.3, a, 0.04, -0.04], np.r_[0.1, 0.2, 0.3, b, 0.04, -0.04]])
+    assert np.abs(raw[0, 3:6] - raw[1, 3:6]).max() > 6.0
+    features = D.proprio_features(raw, "rot6d")
+    assert features.shape == (2, 11) and np.abs(features[0] - features[1]).max() < 3e-3
+    np.testing.assert_array_equal(D.proprio_features(raw, "axis_angle"), raw)
+    with pytest.raises(ValueError, match="valid: rot6d, axis_angle"):
+        D.proprio_features(raw, "quat")
+
+
+def test_samples_near_gripper_changes_are_drawn_more_often():
+    gripper = np.r_[-np.ones(30), np.ones(30), -np.ones(10)]  # changes at steps 30 and 60
+    steps = np.arange(0, 70, 5)
+    w = D.draw_weights(gripper, steps, boost=2.0, window=5)
+    assert dict(zip(steps.tolist(), w.tolist(), strict=True)) == {
+        0: 1, 5: 1, 10: 1, 15: 1, 20: 1, 25: 3, 30: 3, 35: 3, 40: 1, 45: 1, 50: 1, 55: 3,
+        60: 3, 65: 3}
+    assert np.all(D.draw_weights(gripper, steps, boost=0.0, window=5) == 1)
+
+
+def test_centred_minilm_separates_near_identical_instructions():
+    from flowvla_bench.models.baselines.config import BaselineConfig
+    from flowvla_bench.models.baselines.language import embed
+
+    texts = [f"pick up the black bowl {w} and place it on the plate" for w in
+             ("on the stove", "on the wooden cabinet", "next to the plate", "in the drawer")]
+    cfg = BaselineConfig.named("bc", "tiny", language="minilm-centred")
+    table = T.initial_network(cfg, texts, 0).instruction_table.numpy()
+    raw = embed(texts)
+
+    def closest(v):
+        cos = v @ v.T
+        return cos[~np.eye(len(v), dtype=bool)].max()
+
+    assert closest(raw) > 0.8 and closest(table) < closest(raw) - 0.3
+    np.testing.assert_allclose(np.linalg.norm(table, axis=1), 1.0, atol=1e-5)
+
+
+def test_config_overrides_parse_by_field_type():
+    from flowvla_bench.models.baselines.commands import parse_overrides
+
+    assert parse_overrides(["epochs=2.5", "ema_decay=0", "wrist=true", "width=16",
+                            "down_dims=32,64", "language=learned"]) == {
+        "epochs": 2.5, "ema_decay": 0.0, "wrist": True, "width": 16, "down_dims": (32, 64),
+        "language": "learned"}
+    with pytest.raises(ValueError, match="KEY one of .*epochs"):
+        parse_overrides(["epoch=3"])
+    with pytest.raises(ValueError, match="width is a int"):
+        parse_overrides(["width=wide"])
+
+
+def test_policy_binarises_the_gripper_and_reads_rot6d_proprio(trained):
+    obs = {"agentview_rgb": np.full((128, 128, 3), 40, np.uint8),
+           "proprio": np.r_[0.1, 0.2, 0.3, 0.0, 0.0, 3.1, 0.04, -0.04].astype(np.float32)}
+    policy = BaselinePolicy(checkpoint=trained["bc"])
+    assert policy.cfg.proprio_rep == "rot6d" and policy.cfg.ema_decay > 0
+    policy.reset(INSTRUCTIONS[0], {})
+    assert set(np.unique(policy.act(obs)[:, 6])) <= {-1.0, 1.0}
+    raw = BaselinePolicy(checkpoint=trained["bc"], binarize_gripper=False)
+    raw.reset(INSTRUCTIONS[0], {})
+    assert not set(np.unique(raw.act(obs)[:, 6])) <= {-1.0, 1.0}
 
 
 def test_diffusion_policy_samples_with_ddim_and_records_latency(trained):

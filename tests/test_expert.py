@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from flowvla_bench.experts.evaluate import run_expert_episodes, success_table, wilson
-from flowvla_bench.experts.scripted import ScriptedExpert
+from flowvla_bench.experts.scripted import FINGERS_STILL, RAMP_STEPS, ScriptedExpert
 from flowvla_bench.sim.bddl import Fact
 from flowvla_bench.sim.init_states import load_init_states
 
@@ -60,3 +60,45 @@ def test_every_object_is_graspable(drawer_scene, spatial, drawer_index, obj):
 def test_long_expert_solves_formerly_failing_states(task, state):
     (result,) = run_expert_episodes("libero_long", task, [state])
     assert result["success"], result
+
+
+def _phase_trace(version: int) -> list[tuple[str, np.ndarray, float]]:
+    """(phase, action, finger opening) per step of LiberoSpatial T00 from state 0."""
+    from flowvla_bench.envs.task_env import TaskSuiteEnv
+
+    env = TaskSuiteEnv(suite="libero_spatial", task=0, obs_mode="proprio")
+    try:
+        env.reset(options={"init_state": 0})
+        expert, trace = ScriptedExpert(env.scene, version=version), []
+        for _ in range(220):
+            phase = expert._skill.phases[expert._phase].name if expert._skill else "-"
+            action = expert.act()
+            _, _, terminated, _, _ = env.step(action)
+            trace.append((phase, action, float(env.proprio()[6])))
+            if terminated:
+                break
+        return trace
+    finally:
+        env.close()
+
+
+def test_expert_v2_lifts_once_the_fingers_stop_and_ramps_up():
+    """v1 closes for a fixed 10 steps, the fingers still moving, then jumps to full lift
+    speed; v2 closes until the fingers are still, then ramps the lift up."""
+    for version in (1, 2):
+        trace = _phase_trace(version)
+        names = [p for p, _, _ in trace]
+        close = [i for i, p in enumerate(names) if p == "close"]
+        lift = names.index("lift")
+        moving = abs(trace[lift - 1][2] - trace[lift - 2][2])
+        first_dz = trace[lift][1][2]
+        if version == 1:
+            assert len(close) == 10 and moving > FINGERS_STILL and first_dz > 0.99
+        else:
+            assert len(close) > 10 and moving < FINGERS_STILL, "v2 lifts with still fingers"
+            assert 0 < first_dz <= 1 / RAMP_STEPS + 1e-9, f"v2's first lift step {first_dz}"
+
+
+def test_unknown_expert_version_is_refused(drawer_scene):
+    with pytest.raises(ValueError, match="expert version 3.*valid: 1, 2"):
+        ScriptedExpert(drawer_scene, version=3)

@@ -45,6 +45,7 @@ from flowvla_bench.data.layout import (
     write_demo,
 )
 from flowvla_bench.envs.suites import INIT_STATES_PER_TASK, get_suite
+from flowvla_bench.experts.scripted import EXPERT_VERSION, EXPERT_VERSIONS
 
 logger = logging.getLogger(__name__)
 EXTRA_STATES_SEED = 1_000_000
@@ -73,6 +74,7 @@ class CollectConfig:
     # plus temporally correlated Gaussian noise of this std on dx, dy, dz, while the
     # demo records the expert's own action, so the data shows how to recover from drift.
     action_noise: float = 0.0
+    expert_version: int = EXPERT_VERSION  # 1: the expert of datasets made before v2
 
     def __post_init__(self):
         if self.demos_per_task < 1:
@@ -83,6 +85,9 @@ class CollectConfig:
             raise ValueError(f"--keyframe-every must be >= 1, got {self.keyframe_every}")
         if self.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {self.workers}")
+        if self.expert_version not in EXPERT_VERSIONS:
+            raise ValueError(f"--expert-version must be one of {EXPERT_VERSIONS}, got "
+                             f"{self.expert_version}")
         if not 0.0 <= self.action_noise <= 1.0:
             raise ValueError(f"--action-noise must be in [0, 1] (a std in action units), got "
                              f"{self.action_noise}")
@@ -92,7 +97,8 @@ class CollectConfig:
         return {"keyframe_every": self.keyframe_every,
                 "all_frames": bool(self.all_frames or self.live_render),
                 "camera_size": self.camera_size, "robot_mesh": self.robot_mesh,
-                "tessellation": self.tessellation, "action_noise": self.action_noise}
+                "tessellation": self.tessellation, "action_noise": self.action_noise,
+                "expert_version": self.expert_version}
 
     def indices(self) -> range:
         """The init-state indices this collection covers."""
@@ -217,7 +223,7 @@ def record_episode(config: CollectConfig, task: int, index: int) -> dict[str, An
     scene = env.scene
     scene.sim.set_state_from_flattened(start)
     scene.sim.forward()
-    expert = ScriptedExpert(scene)
+    expert = ScriptedExpert(scene, version=config.expert_version)
     states, low, actions, executed, rewards, live = [], [], [], [], [], []
     noise = ActionNoise(config.action_noise, NOISE_SEED + 1000 * task + index)
     info: dict[str, Any] = {}
@@ -315,7 +321,8 @@ def _merged_entries(path: Path) -> tuple[dict[int, str], dict[int, str], dict[st
 def _check_recording(config: CollectConfig, where: Path, recorded: dict[str, Any]) -> None:
     want = config.recording()
     # a key older collections did not record had its default value then
-    defaults = {"action_noise": 0.0, "tessellation": RENDER_DEFAULTS["tessellation"]}
+    defaults = {"action_noise": 0.0, "tessellation": RENDER_DEFAULTS["tessellation"],
+                "expert_version": 1}
     diff = {k: (recorded.get(k, defaults.get(k)), v) for k, v in want.items()
             if recorded.get(k, defaults.get(k)) != v}
     if diff:

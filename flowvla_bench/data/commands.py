@@ -20,7 +20,8 @@ def cmd_collect(args) -> None:
                            first_state=args.first_state, out=args.out,
                            workers=args.workers, keyframe_every=args.keyframe_every,
                            all_frames=args.all_frames, camera_size=args.camera_size,
-                           tasks=_task_list(args.tasks), action_noise=args.action_noise)
+                           tasks=_task_list(args.tasks), action_noise=args.action_noise,
+                           expert_version=args.expert_version)
     summaries = collect(config)
     prov = provenance()
     print(f"\n{config.suite}: demos in {Path(args.out) / config.suite} "
@@ -94,6 +95,9 @@ def add_commands(sub) -> None:
     p.add_argument("--action-noise", type=float, default=0.0,
                    help="DART: std of correlated noise added to the executed motion (the "
                         "demo keeps the expert's action); 0 = clean demos")
+    p.add_argument("--expert-version", type=int, default=2,
+                   help="2: gripper waits end when the fingers stop, phases ramp up; 1: the "
+                        "fixed-count expert of datasets made before")
     p.set_defaults(func=cmd_collect)
 
     p = sub.add_parser("flow", help="add optical flow and flow maps to datasets, or compare")

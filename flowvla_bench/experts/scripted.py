@@ -6,6 +6,13 @@ expert follows each skill's phases: a P-controller moves the end effector to the
 waypoint with OSC_POSE delta actions, the gripper held open or closed, until the waypoint is
 reached, a move into contact stalls, the phase's own end test holds, or its step budget runs
 out.
+
+Expert version 2 (the default) makes the demos easier to learn from: closing the gripper
+ends at the first step the fingers are still, instead of after a fixed 10 steps (the
+fingers were still moving then), so a still, closed hand is always followed by the lift;
+and the phase after it (lift, pull, turn) ramps its speed up over ``RAMP_STEPS`` steps
+instead of jumping from rest to full speed. ``version=1`` is the expert every dataset
+collected before it used.
 """
 
 from __future__ import annotations
@@ -39,15 +46,26 @@ KNOB_ON, KNOB_OFF = 0.9, 0.0  # rad the knob is turned to (TurnOn reads above 0.
 # Skills run in this order, whatever the order of the goal facts: open and switch first,
 # then place, then close (a drawer closes over what was put inside it).
 SKILL_ORDER = {"Open": 0, "TurnOn": 0, "TurnOff": 0, "On": 1, "In": 1, "Close": 2}
+EXPERT_VERSIONS = (1, 2)
+EXPERT_VERSION = 2
+RAMP_STEPS = 4  # v2: after a close, the speed limit grows linearly to full over these
+# v2: a close ends at the first step the fingers moved less than FINGERS_STILL (m), after
+# at least SETTLE_MIN_STEPS steps, and by SETTLE_BUDGET times its v1 count at the latest
+FINGERS_STILL, SETTLE_MIN_STEPS, SETTLE_BUDGET = 5e-4, 3, 2
 logger = logging.getLogger(__name__)
 
 
 class ScriptedExpert:
     """Solves a task's goal by running one skill per goal fact, in order."""
 
-    def __init__(self, scene: BDDLScene, goal: list[Fact] | None = None):
-        """``goal`` defaults to the task's goal facts."""
+    def __init__(self, scene: BDDLScene, goal: list[Fact] | None = None,
+                 version: int = EXPERT_VERSION):
+        """``goal`` defaults to the task's goal facts; ``version`` picks the expert (above)."""
+        if version not in EXPERT_VERSIONS:
+            raise ValueError(f"unknown expert version {version!r}; valid: "
+                             f"{', '.join(map(str, EXPERT_VERSIONS))}")
         self.scene = scene
+        self.version = version
         self.goal = list(scene.task.goal if goal is None else goal)
         self.reset()
 
@@ -60,6 +78,7 @@ class ScriptedExpert:
         self._facts = sorted(self.goal, key=lambda f: SKILL_ORDER[f.predicate])
         self._skill: Skill | None = None
         self._phase, self._steps, self._flipped = 0, 0, False
+        self._fingers = None
 
     def _skill_for(self, fact: Fact) -> Skill | None:
         """The skill that makes ``fact`` hold, or None when it already holds."""
@@ -87,6 +106,7 @@ class ScriptedExpert:
                 return np.array([0, 0, 0, 0, 0, 0, OPEN])
             self._skill = self._skill_for(self._facts.pop(0))
             self._phase, self._steps, self._best, self._best_step = 0, 0, np.inf, 0
+            self._fingers = None
             self._flipped = False
         skill = self._skill
         phase = skill.phases[self._phase]
@@ -94,7 +114,10 @@ class ScriptedExpert:
         target = phase.target()
         action = np.zeros(7)
         move = KP_POS * (target - eef)
-        speed = phase.speed
+        speed, rot_speed = phase.speed, phase.rot_speed
+        if self.version >= 2 and self._phase and skill.phases[self._phase - 1].settle:
+            ramp = min(1.0, (self._steps + 1) / RAMP_STEPS)
+            speed, rot_speed = speed * ramp, rot_speed * ramp
         if phase.ends_on_stall and np.linalg.norm(target - eef) < CONTACT_ZONE:
             speed = min(speed, CONTACT_SPEED)
         action[:3] = move * min(1.0, speed / max(np.linalg.norm(move), 1e-9))
@@ -105,7 +128,7 @@ class ScriptedExpert:
             self._flipped = True
             rot_error = self._rot_error(skill.down(skill.yaw))
         turn = np.clip(KP_ROT * rot_error / OSC_ROT_MAX, -1, 1)
-        action[3:6] = turn * min(1.0, phase.rot_speed / max(np.linalg.norm(turn), 1e-9))
+        action[3:6] = turn * min(1.0, rot_speed / max(np.linalg.norm(turn), 1e-9))
         action[6] = phase.gripper
         self._steps += 1
         error = float(np.linalg.norm(target - eef))
@@ -116,16 +139,29 @@ class ScriptedExpert:
         reached = error < phase.tol and aligned and self._steps >= phase.min_steps
         dropped = phase.holding and skill.dropped()
         finished = phase.done is not None and phase.done()
-        if reached or stalled or dropped or finished or self._steps >= phase.max_steps:
+        budget = phase.max_steps
+        if phase.settle and self.version >= 2:  # the fingers, not the count, end the wait
+            reached, budget = self._fingers_settled(), budget * SETTLE_BUDGET
+        if reached or stalled or dropped or finished or self._steps >= budget:
             logger.debug("%s: %s ended after %d steps (error %.4f, stalled %s)",
                          type(skill).__name__, phase.name, self._steps, error, stalled)
             jump = skill.after(phase.name)
             names = [p.name for p in skill.phases]
             self._phase = names.index(jump) if jump else self._phase + 1
             self._steps, self._best, self._best_step = 0, np.inf, 0
+            self._fingers = None
             if self._phase == len(skill.phases):
                 self._skill = None
         return action
+
+    def _fingers_settled(self) -> bool:
+        """The fingers moved less than FINGERS_STILL since the last step (called once per
+        step), after SETTLE_MIN_STEPS steps."""
+        robot = self.scene.robots[0]
+        q = self.scene.mj_data.qpos[robot._ref_gripper_joint_pos_indexes["right"]].copy()
+        moved = np.inf if self._fingers is None else float(np.abs(q - self._fingers).max())
+        self._fingers = q
+        return self._steps >= SETTLE_MIN_STEPS and moved < FINGERS_STILL
 
     def _q7(self) -> float:
         robot = self.scene.robots[0]

@@ -68,6 +68,8 @@ class Phase:
     holding: bool = False  # the skill's object must stay grasped: a drop ends the phase
     done: Callable[[], bool] | None = None  # ends the phase early (e.g. a joint reached its goal)
     rot_speed: float = 1.0  # largest rotation action norm
+    # closing the gripper: expert v2 ends it once the fingers are still (not at min_steps)
+    settle: bool = False
 
 
 class Skill:
@@ -169,7 +171,7 @@ class PickPlace(Skill):
             Phase("approach", lambda: np.array([*self.grip[:2], self.approach_z]), OPEN,
                   tol=0.01),
             Phase("descend", lambda: self.grip, OPEN, tol=0.004, ends_on_stall=True),
-            Phase("close", lambda: self.grip, CLOSE, tol=1.0, min_steps=10, max_steps=10),
+            Phase("close", lambda: self.grip, CLOSE, tol=1.0, min_steps=10, max_steps=10, settle=True),
             Phase("lift", lambda: np.array([*self.grip[:2], self.travel_z]), CLOSE, tol=0.008),
             # lowering also corrects xy, so carrying may end a few cm short
             Phase("carry", lambda: self._place_target("above"), CLOSE, tol=0.03, holding=True),
@@ -442,7 +444,7 @@ class TurnKnob(Skill):
             Phase("approach", lambda: np.array([*self.grip[:2], self.approach_z]), OPEN,
                   tol=0.008),
             Phase("descend", lambda: self.grip, OPEN, tol=0.004, ends_on_stall=True),
-            Phase("close", lambda: self.grip, CLOSE, tol=1.0, min_steps=10, max_steps=10),
+            Phase("close", lambda: self.grip, CLOSE, tol=1.0, min_steps=10, max_steps=10, settle=True),
             Phase("turn", lambda: self.grip, CLOSE, tol=1.0, rot=lambda: self.down(
                 self.yaw + self.turn), done=reached, max_steps=60, rot_speed=KNOB_TURN_SPEED),
             Phase("release", lambda: self.grip, OPEN, tol=1.0, min_steps=8, max_steps=8,
@@ -487,7 +489,7 @@ class Drawer(Skill):
             grip = OPEN
             work = [
                 Phase("reach", self.handle, OPEN, tol=0.004, ends_on_stall=True, rot=fwd),
-                Phase("close", self.handle, CLOSE, tol=1.0, min_steps=10, max_steps=10,
+                Phase("close", self.handle, CLOSE, tol=1.0, min_steps=10, max_steps=10, settle=True,
                       rot=fwd),
                 Phase("pull", lambda: self.handle() + self.n * (DRAWER_OPEN - self.qpos()),
                       CLOSE, tol=0.004, ends_on_stall=True, rot=fwd,

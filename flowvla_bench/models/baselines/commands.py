@@ -6,7 +6,41 @@ import argparse
 import json
 from pathlib import Path
 
-from flowvla_bench.models.baselines.config import CONDITIONING, KINDS, LANGUAGES, SIZES
+from dataclasses import fields
+
+from flowvla_bench.models.baselines.config import (
+    CONDITIONING,
+    KINDS,
+    LANGUAGES,
+    SIZES,
+    BaselineConfig,
+)
+
+
+def parse_overrides(pairs: list[str]) -> dict[str, object]:
+    """``KEY=VALUE`` strings -> BaselineConfig overrides, each value parsed as its field's
+    type (a tuple as comma-separated numbers)."""
+    types = {f.name: f.type for f in fields(BaselineConfig)}
+    out: dict[str, object] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or key not in types:
+            raise ValueError(f"--set {pair!r}: expected KEY=VALUE with KEY one of "
+                             f"{', '.join(sorted(types))}")
+        kind = str(types[key])
+        try:
+            if kind == "bool":
+                if value.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError("not true or false")
+                out[key] = value.lower() in ("true", "1")
+            elif kind.startswith("tuple"):
+                cast = float if "float" in kind else int
+                out[key] = tuple(cast(v) for v in value.split(","))
+            else:
+                out[key] = {"int": int, "float": float}.get(kind, str)(value)
+        except ValueError as exc:
+            raise ValueError(f"--set {pair!r}: {key} is a {kind} ({exc})") from exc
+    return out
 
 
 def cmd_train_baseline(args) -> None:
@@ -22,6 +56,7 @@ def cmd_train_baseline(args) -> None:
         overrides["wrist"] = True
     if args.no_proprio:
         overrides["proprio"] = False
+    overrides.update(parse_overrides(args.set or []))
     data = [Path(d) for d in args.data or [f"data/{args.suite}"]]
     targs = BaselineTrainArgs(agent=args.agent, data=data,
                               out=out, config=args.config, seed=args.seed,
@@ -71,12 +106,16 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--batch-size", type=int)
     p.add_argument("--lr", type=float)
     p.add_argument("--language", choices=LANGUAGES,
-                   help="minilm (frozen all-MiniLM-L6-v2, default) or learned (a table)")
+                   help="minilm-centred (frozen all-MiniLM-L6-v2, centred on the training "
+                        "instructions; default), minilm (as it is) or learned (a table)")
     p.add_argument("--conditioning", choices=CONDITIONING,
                    help="film (default: FiLM on every ResNet stage) or concat (head only)")
     p.add_argument("--inference-steps", type=int, help="diffusion: DDIM steps (default 10)")
     p.add_argument("--wrist", action="store_true", help="add the eye-in-hand view")
     p.add_argument("--no-proprio", action="store_true", help="images and language only")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="any other config field, e.g. --set epochs=30 --set ema_decay=0 "
+                        "(repeatable; docs/baselines.md lists them)")
     p.add_argument("--save-every", type=int, default=200)
     p.add_argument("--holdout-every", type=int, default=0,
                    help="hold out every n-th demo of each task for a validation loss (0: none)")

@@ -9,6 +9,10 @@ executed part of a chunk, 10 = FlowVLA's FAST chunk), holding the keyframe's ima
 A chunk longer than what is left of the demo (Diffusion Policy's 16 steps) repeats the last
 action, as FAST's ``action_chunks`` does (the robot holds still after success).
 
+The proprio goes in as ``proprio_features``: with ``rot6d`` the axis-angle becomes the first
+two columns of the rotation matrix, which are continuous where the axis-angle wraps.
+A sample's draw weight is raised near changes of the gripper command (``draw_weights``).
+
 Actions and proprio are normalised per dimension by their 1st and 99th quantiles over the
 training samples to [-1, 1] (FAST's rule; ``Normaliser``), and the statistics travel with
 the checkpoint. Demo selection (``data_fraction``, ``holdout_every``) is FlowVLA's.
@@ -23,12 +27,37 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from flowvla_bench.data.layout import DatasetError, demo_names, open_dataset, read
 from flowvla_bench.models.flowvla.dataset import PROPRIO_KEYS, data_hash
 
-__all__ = ["Samples", "Normaliser", "load_samples", "data_hash", "resize"]
+__all__ = ["Samples", "Normaliser", "load_samples", "data_hash", "resize", "proprio_features",
+           "draw_weights"]
+
+
+def proprio_features(proprio: np.ndarray, rep: str) -> np.ndarray:
+    """(N, 8) env proprio (eef pos, axis-angle, fingers) -> the network's (N, P) input."""
+    proprio = np.asarray(proprio, np.float64)
+    if rep == "axis_angle":
+        return proprio
+    if rep != "rot6d":
+        raise ValueError(f"unknown proprio_rep {rep!r}; valid: rot6d, axis_angle")
+    rot = Rotation.from_rotvec(proprio[:, 3:6]).as_matrix()  # (N, 3, 3)
+    return np.concatenate([proprio[:, :3], rot[:, :, 0], rot[:, :, 1], proprio[:, 6:]], 1)
+
+
+def draw_weights(gripper: np.ndarray, steps: np.ndarray, boost: float, window: int
+                 ) -> np.ndarray:
+    """1 + ``boost`` for the sample steps within ``window`` steps of a change of sign of a
+    demo's gripper command ``gripper`` (one value per step), else 1."""
+    closed = gripper > 0
+    changes = np.flatnonzero(closed[1:] != closed[:-1]) + 1
+    if not len(changes) or not boost:
+        return np.ones(len(steps))
+    near = np.abs(steps[:, None] - changes[None]).min(1) <= window
+    return 1.0 + boost * near
 
 
 def resize(images: np.ndarray, size: int) -> np.ndarray:
@@ -73,11 +102,12 @@ class Normaliser:
 class Samples:
     agentview: np.ndarray  # (N, S, S, 3) uint8
     wrist: np.ndarray | None  # (N, S, S, 3) uint8
-    proprio: np.ndarray  # (N, 8) raw
+    proprio: np.ndarray  # (N, P) proprio_features
     actions: np.ndarray  # (N, chunk, 7) raw
     instruction: np.ndarray  # (N,) index into ``instructions``
     instructions: list[str]
     episodes: int
+    weights: np.ndarray  # (N,) relative draw weights (draw_weights)
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -106,13 +136,14 @@ def _chunk(actions: np.ndarray, start: int, length: int) -> np.ndarray:
 
 def load_samples(files: list[Path], image_size: int, chunk: int, require: int = 10,
                  wrist: bool = False, data_fraction: float = 1.0, holdout_every: int = 0,
-                 split: str = "train") -> Samples:
+                 split: str = "train", proprio_rep: str = "axis_angle",
+                 gripper_boost: float = 0.0, gripper_window: int = 10) -> Samples:
     """Samples of the selected demos of every file (see the module docstring)."""
     if not 0 < data_fraction <= 1:
         raise ValueError(f"data_fraction must be in (0, 1], got {data_fraction}")
     if split not in ("train", "val"):
         raise ValueError(f"split must be 'train' or 'val', got {split!r}")
-    agent, wrist_imgs, prop, acts, instr = [], [], [], [], []
+    agent, wrist_imgs, prop, acts, instr, weights = [], [], [], [], [], []
     instructions: list[str] = []
     episodes = 0
     for path in tqdm(files, desc="read demos", leave=False):
@@ -139,8 +170,10 @@ def load_samples(files: list[Path], image_size: int, chunk: int, require: int = 
                     wrist_imgs.append(resize(read(f, f"{base}/obs/eye_in_hand_rgb")[keep],
                                              image_size))
                 proprio = np.concatenate([read(f, f"{base}/obs/{k}") for k in PROPRIO_KEYS], 1)
-                prop.append(proprio[kf[keep]])
+                prop.append(proprio_features(proprio[kf[keep]], proprio_rep))
                 acts.append(np.stack([_chunk(actions, int(kf[i]), chunk) for i in keep]))
+                weights.append(draw_weights(actions[:, 6], kf[keep], gripper_boost,
+                                            gripper_window))
                 instr.append(np.full(len(keep), instructions.index(text), np.int64))
         finally:
             f.close()
@@ -150,4 +183,4 @@ def load_samples(files: list[Path], image_size: int, chunk: int, require: int = 
                            "steps of actions after it")
     return Samples(np.concatenate(agent), np.concatenate(wrist_imgs) if wrist else None,
                    np.concatenate(prop), np.concatenate(acts), np.concatenate(instr),
-                   instructions, episodes)
+                   instructions, episodes, np.concatenate(weights))

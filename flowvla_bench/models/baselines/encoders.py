@@ -98,14 +98,14 @@ class ObservationEncoder(nn.Module):
     """Agent-view (and wrist) ResNet-18 features, the language vector and proprio, as one
     conditioning vector."""
 
-    def __init__(self, width: int, norm: str, wrist: bool, proprio: bool, lang_dim: int,
+    def __init__(self, width: int, norm: str, wrist: bool, proprio_dim: int, lang_dim: int,
                  film: bool):
         super().__init__()
         film_dim = lang_dim if film else 0
         self.agentview = ResNet18(width, norm, film_dim)
         self.wrist = ResNet18(width, norm, film_dim) if wrist else None
         self.lang = nn.Sequential(nn.Linear(lang_dim, 128), nn.ReLU())
-        self.proprio_dim = 8 if proprio else 0
+        self.proprio_dim = proprio_dim
         self.out_dim = self.agentview.out_dim * (2 if wrist else 1) + 128 + self.proprio_dim
 
     def forward(self, agentview: torch.Tensor, wrist: torch.Tensor | None,

@@ -1,7 +1,7 @@
 """The two baseline networks over one observation encoder.
 
 Both take a batch of tensors (``agentview``/``wrist`` images in [0, 1] as (B, 3, H, W),
-``proprio`` (B, 8) and ``actions`` (B, chunk, 7) normalised to [-1, 1], and the language as
+``proprio`` (B, P) features (``dataset.proprio_features``) and ``actions`` (B, chunk, 7) normalised to [-1, 1], and the language as
 ``instruction`` (B,) indices into the table below or ``lang`` (B, 384) vectors). Calling
 the network gives the training loss (so DDP sees a forward); ``predict`` gives a chunk in
 the normalised action space.
@@ -13,7 +13,8 @@ the normalised action space.
   ``diffusers.DDIMScheduler`` with ``inference_steps`` steps for sampling.
 
 Each network holds ``instruction_table``: the language vectors of the training
-instructions (a frozen buffer of MiniLM embeddings, or a learned ``nn.Parameter``).
+instructions (a frozen buffer of MiniLM embeddings, or a learned ``nn.Parameter``); a
+centred MiniLM network also holds ``language_mean``, the mean it subtracts.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from flowvla_bench.models.baselines.config import LANGUAGE_DIM, BaselineConfig
+from flowvla_bench.models.baselines.config import LANGUAGE_DIM, PROPRIO_DIMS, BaselineConfig
 from flowvla_bench.models.baselines.encoders import ObservationEncoder, random_shift
 
 ACTION_DIM = 7
@@ -43,7 +44,10 @@ class BaselineNet(nn.Module, abc.ABC):
                                                   / math.sqrt(LANGUAGE_DIM))
         else:
             self.register_buffer("instruction_table", table)
-        self.encoder = ObservationEncoder(cfg.width, cfg.norm, cfg.wrist, cfg.proprio,
+        if cfg.language == "minilm-centred":
+            self.register_buffer("language_mean", torch.zeros(LANGUAGE_DIM))
+        self.encoder = ObservationEncoder(cfg.width, cfg.norm, cfg.wrist,
+                                          PROPRIO_DIMS[cfg.proprio_rep] if cfg.proprio else 0,
                                           LANGUAGE_DIM, cfg.conditioning == "film")
 
     def features(self, batch: dict[str, torch.Tensor], generator: torch.Generator | None = None,
@@ -52,6 +56,9 @@ class BaselineNet(nn.Module, abc.ABC):
         if augment:
             pad = max(1, self.cfg.image_size // 16)
             images = [None if x is None else random_shift(x, pad, generator) for x in images]
+        # channels-last: oneDNN's CPU convolutions run ~1.4x faster on it (same values)
+        images = [None if x is None else x.contiguous(memory_format=torch.channels_last)
+                  for x in images]
         lang = batch["lang"] if "lang" in batch else self.instruction_table[batch["instruction"]]
         return self.encoder(images[0], images[1], batch.get("proprio"), lang)
 
@@ -217,4 +224,4 @@ NETWORKS: dict[str, type[BaselineNet]] = {"bc": BCNet, "diffusion": DiffusionNet
 
 def build_network(cfg: BaselineConfig, n_instructions: int, seed: int = 0) -> BaselineNet:
     torch.manual_seed(seed)
-    return NETWORKS[cfg.kind](cfg, n_instructions)
+    return NETWORKS[cfg.kind](cfg, n_instructions).to(memory_format=torch.channels_last)

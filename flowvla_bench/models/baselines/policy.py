@@ -4,7 +4,9 @@ At each call it resizes the newest agent-view (and wrist) image as in training, 
 the proprio with the checkpoint's quantiles, predicts a chunk in the normalised action
 space (BC: one forward pass; Diffusion Policy: DDIM with ``inference_steps`` denoising
 steps from seeded noise), de-normalises it with the action quantiles, clips it to the
-action box and returns its first ``execute`` steps for the runner to run open loop.
+action box, sets the gripper to -1 or +1 by its sign (``binarize_gripper``, as the demos'
+gripper commands are) and returns its first ``execute`` steps for the runner to run open
+loop.
 
 The instruction's language vector is the checkpoint's table row for a training instruction;
 for any other instruction, a MiniLM checkpoint embeds it, and a learned-table checkpoint
@@ -23,7 +25,7 @@ import torch
 
 from flowvla_bench.models.baselines.checkpoint import CheckpointError, load_checkpoint
 from flowvla_bench.models.baselines.config import KINDS
-from flowvla_bench.models.baselines.dataset import Normaliser, resize
+from flowvla_bench.models.baselines.dataset import Normaliser, proprio_features, resize
 
 logger = logging.getLogger(__name__)
 
@@ -35,7 +37,7 @@ class BaselinePolicy:
 
     def __init__(self, checkpoint: Path | None = None, kind: str | None = None,
                  execute: int | None = None, inference_steps: int | None = None,
-                 threads: int | None = 1):
+                 threads: int | None = 1, binarize_gripper: bool = True):
         if checkpoint is None:
             raise ValueError("the baseline agent needs a checkpoint: a directory written by "
                              "flowvla-bench train-baseline (<out>/last)")
@@ -51,6 +53,7 @@ class BaselinePolicy:
         self.execute = execute or self.cfg.execute
         if not 1 <= self.execute <= self.cfg.chunk:
             raise ValueError(f"execute must be in 1..{self.cfg.chunk}, got {execute}")
+        self.binarize_gripper = bool(binarize_gripper)
         self.inference_steps = inference_steps or self.cfg.inference_steps
         if self.cfg.kind == "diffusion" and not 1 <= self.inference_steps <= \
                 self.cfg.train_timesteps:
@@ -67,10 +70,13 @@ class BaselinePolicy:
     def reset(self, instruction: str, task_info: dict[str, Any] | None = None) -> None:
         if instruction in self.instructions:
             self.lang = self.net.instruction_table[self.instructions.index(instruction)][None]
-        elif self.cfg.language == "minilm":
-            from flowvla_bench.models.baselines.language import embed
+        elif self.cfg.language.startswith("minilm"):
+            from flowvla_bench.models.baselines.language import centre, embed
 
-            self.lang = torch.from_numpy(embed([instruction]))
+            vector = embed([instruction])
+            if self.cfg.language == "minilm-centred":
+                vector = centre(vector, self.net.language_mean.numpy())
+            self.lang = torch.from_numpy(vector)
         else:
             raise ValueError(f"instruction {instruction!r} was not in the training data, and "
                              "this checkpoint learned one embedding per training instruction "
@@ -95,12 +101,16 @@ class BaselinePolicy:
         if self.cfg.wrist:
             batch["wrist"] = self._image(obs, "eye_in_hand_rgb")
         if self.cfg.proprio:
-            batch["proprio"] = torch.from_numpy(
-                self.proprio.normalise(np.asarray(obs["proprio"], np.float64))[None]).float()
+            features = proprio_features(np.asarray(obs["proprio"], np.float64)[None],
+                                        self.cfg.proprio_rep)
+            batch["proprio"] = torch.from_numpy(self.proprio.normalise(features)).float()
         if self.cfg.kind == "diffusion":
             pred = self.net.predict(batch, self.generator, steps=self.inference_steps)
         else:
             pred = self.net.predict(batch)
         chunk = self.actions.denormalise(pred[0].numpy().astype(np.float64))
         self.latencies_ms.append(1000.0 * (time.perf_counter() - start))
-        return np.clip(chunk[:self.execute], -1.0, 1.0)
+        chunk = np.clip(chunk[:self.execute], -1.0, 1.0)
+        if self.binarize_gripper:  # the demos' gripper is -1 or +1; a blend half-closes it
+            chunk[:, 6] = np.where(chunk[:, 6] >= 0.0, 1.0, -1.0)
+        return chunk

@@ -7,14 +7,21 @@ generator seeded by ``(seed, s)``, so a killed run resumed from ``<out>/last`` c
 exactly. Each step appends one JSON line to ``<out>/log.jsonl``; ``<out>/last`` is the
 resumable checkpoint (written atomically), ``<out>/step_<N>`` the ``save_every`` ones when
 ``keep_every`` asks for them, and ``<out>/run.json`` the run's metadata.
+
+With ``ema_decay`` > 0 a checkpoint's ``model.safetensors`` holds the exponential moving
+average of the weights (``torch.optim.swa_utils.AveragedModel``), what the policy runs;
+the raw training weights go beside it in ``raw.safetensors`` for resuming. Batches draw
+samples by their ``weights`` (more often near gripper changes). ``epochs`` > 0 sets the
+step count to that many passes over the training samples.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +29,8 @@ import numpy as np
 import torch
 from accelerate import Accelerator
 from accelerate.utils import set_seed
+from safetensors.torch import load_file, save_file
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from tqdm import tqdm
 
 from flowvla_bench.data.layout import dataset_suites, demo_files, render_settings
@@ -45,10 +54,13 @@ from flowvla_bench.models.flowvla.train import (
 from flowvla_bench.provenance import provenance
 
 logger = logging.getLogger(__name__)
-__all__ = ["BaselineTrainArgs", "train", "read_log", "evaluation_loss", "initial_network"]
+__all__ = ["BaselineTrainArgs", "train", "read_log", "evaluation_loss", "initial_network",
+           "training_samples"]
 # config fields a resumed run must share with its checkpoint (the rest may not change either,
 # but these decide the network and its data)
-ARCHITECTURE = ("kind", "image_size", "wrist", "proprio", "width", "norm", "language",
+RAW = "raw.safetensors"  # the raw weights beside an EMA checkpoint's averaged ones
+ARCHITECTURE = ("kind", "image_size", "wrist", "proprio", "proprio_rep", "width", "norm",
+                "language", "pad_chunks",
                 "conditioning", "chunk", "hidden", "down_dims", "step_embed_dim",
                 "kernel_size", "n_groups", "train_timesteps")
 
@@ -99,13 +111,26 @@ def evaluation_loss(net: BaselineNet, samples: D.Samples, norms: tuple[D.Normali
     return total / max(count, 1)
 
 
+def training_samples(cfg: BaselineConfig, files: list[Path], **selection: Any) -> D.Samples:
+    """The samples ``cfg`` trains on (``selection``: data_fraction, holdout_every, split)."""
+    return D.load_samples(files, cfg.image_size, cfg.chunk,
+                          require=1 if cfg.pad_chunks else cfg.execute, wrist=cfg.wrist,
+                          proprio_rep=cfg.proprio_rep, gripper_boost=cfg.gripper_boost,
+                          gripper_window=cfg.gripper_window, **selection)
+
+
 def initial_network(cfg: BaselineConfig, instructions: list[str], seed: int) -> BaselineNet:
     """The network before step 1: random init, and the frozen MiniLM table filled in."""
     net = build_network(cfg, len(instructions), seed)
-    if cfg.language == "minilm":
-        from flowvla_bench.models.baselines.language import embed
+    if cfg.language.startswith("minilm"):
+        from flowvla_bench.models.baselines.language import centre, embed
 
-        net.instruction_table.copy_(torch.from_numpy(embed(instructions)))
+        table = embed(instructions)
+        if cfg.language == "minilm-centred":
+            mean = table.mean(0)
+            net.language_mean.copy_(torch.from_numpy(mean))
+            table = centre(table, mean)
+        net.instruction_table.copy_(torch.from_numpy(table))
     return net
 
 
@@ -137,11 +162,12 @@ def _train(args: BaselineTrainArgs) -> Path:
     acc = Accelerator()
     set_seed(args.seed)
     files = demo_files(args.data)
-    load = dict(image_size=cfg.image_size, chunk=cfg.chunk, require=cfg.execute,
-                wrist=cfg.wrist, data_fraction=args.data_fraction,
-                holdout_every=args.holdout_every)
-    samples = D.load_samples(files, split="train", **load)
-    val = D.load_samples(files, split="val", **load) if args.holdout_every else None
+    load = dict(data_fraction=args.data_fraction, holdout_every=args.holdout_every)
+    samples = training_samples(cfg, files, split="train", **load)
+    val = training_samples(cfg, files, split="val", **load) if args.holdout_every else None
+    if cfg.epochs:
+        cfg = replace(cfg, steps=math.ceil(cfg.epochs * len(samples) / cfg.batch_size))
+    draw = samples.weights / samples.weights.sum()
     norms = (D.Normaliser.fit(samples.actions), D.Normaliser.fit(samples.proprio))
     net = initial_network(cfg, samples.instructions, args.seed)
     meta = {"kind": cfg.kind, "instructions": samples.instructions,
@@ -157,10 +183,17 @@ def _train(args: BaselineTrainArgs) -> Path:
     opt, sched = optimizer_and_schedule(net, cfg, no_decay=("instruction_table",))
     out, last = Path(args.out), Path(args.out) / "last"
     start = 0
+    ema = AveragedModel(net, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema_decay),
+                        use_buffers=True) if cfg.ema_decay else None
     if (last / TRAINER).is_file():
         _check_resume(last, cfg, meta)
         resumed, _, _ = load_checkpoint(last)
-        net.load_state_dict(resumed.state_dict())
+        if ema is not None:
+            ema.module.load_state_dict(resumed.state_dict())
+            ema.n_averaged.fill_(1)
+            net.load_state_dict(load_file(str(last / RAW)))
+        else:
+            net.load_state_dict(resumed.state_dict())
         start = _load_optimizer(last, opt, sched)
         logger.info("resumed %s at step %d", last, start)
     model, opt = acc.prepare(net, opt)
@@ -168,7 +201,11 @@ def _train(args: BaselineTrainArgs) -> Path:
 
     def save(dest: Path, step: int) -> None:
         def write(tmp: Path) -> None:
-            save_checkpoint(tmp, acc.unwrap_model(model), step, meta)
+            raw = acc.unwrap_model(model)
+            save_checkpoint(tmp, raw if ema is None else ema.module, step, meta)
+            if ema is not None:
+                save_file({k: v.detach().cpu().contiguous() for k, v in
+                           raw.state_dict().items()}, str(tmp / RAW))
             _save_optimizer(tmp, opt, sched, step, [args.seed + step])
         _checkpoint(dest, write)
 
@@ -188,7 +225,7 @@ def _train(args: BaselineTrainArgs) -> Path:
     for step in bar:
         t0 = time.perf_counter()
         rng = np.random.default_rng([args.seed, step])
-        idx = rng.integers(0, len(samples), cfg.batch_size * world)[rank::world]
+        idx = rng.choice(len(samples), cfg.batch_size * world, p=draw)[rank::world]
         batch = {k: v.to(acc.device) for k, v in samples.batch(idx, *norms).items()}
         loss = model(batch, _generator(args.seed, step))
         opt.zero_grad(set_to_none=True)
@@ -196,6 +233,8 @@ def _train(args: BaselineTrainArgs) -> Path:
         grad_norm = float(acc.clip_grad_norm_(model.parameters(), cfg.grad_clip))
         opt.step()
         sched.step()
+        if ema is not None:
+            ema.update_parameters(unwrapped)
         dt = time.perf_counter() - t0
         done = step + 1
         row = {"kind": "train", "step": done, "loss": loss.item(), "lr": sched.get_last_lr()[0],
@@ -210,6 +249,7 @@ def _train(args: BaselineTrainArgs) -> Path:
             if val is not None and (done % args.val_every == 0 or done == cfg.steps):
                 with open(log_file, "a") as f:
                     f.write(json.dumps({"kind": "val", "step": done, "loss": evaluation_loss(
-                        unwrapped, val, norms, seed=args.seed)}) + "\n")
+                        unwrapped if ema is None else ema.module, val, norms,
+                        seed=args.seed)}) + "\n")
         acc.wait_for_everyone()
     return last
