@@ -11,7 +11,9 @@ Expert version 2 (the default) makes the demos easier to learn from: closing the
 ends at the first step the fingers are still, instead of after a fixed 10 steps (the
 fingers were still moving then), so a still, closed hand is always followed by the lift;
 and the phase after it (lift, pull, turn) ramps its speed up over ``RAMP_STEPS`` steps
-instead of jumping from rest to full speed. ``version=1`` is the expert every dataset
+instead of jumping from rest to full speed. To keep within the step limits it saves steps
+elsewhere: after opening a drawer it rises still pointing at the cabinet, where v1 turned
+down on the way and drifted for 20 steps. ``version=1`` is the expert every dataset
 collected before it used.
 """
 
@@ -25,6 +27,8 @@ from scipy.spatial.transform import Rotation
 from flowvla_bench.experts.skills import (
     CONTACT_SPEED,
     CONTACT_ZONE,
+    EXPERT_VERSION,
+    EXPERT_VERSIONS,
     OPEN,
     Q7_LIMIT,
     ROT_TOL,
@@ -46,8 +50,6 @@ KNOB_ON, KNOB_OFF = 0.9, 0.0  # rad the knob is turned to (TurnOn reads above 0.
 # Skills run in this order, whatever the order of the goal facts: open and switch first,
 # then place, then close (a drawer closes over what was put inside it).
 SKILL_ORDER = {"Open": 0, "TurnOn": 0, "TurnOff": 0, "On": 1, "In": 1, "Close": 2}
-EXPERT_VERSIONS = (1, 2)
-EXPERT_VERSION = 2
 RAMP_STEPS = 4  # v2: after a close, the speed limit grows linearly to full over these
 # v2: a close ends at the first step the fingers moved less than FINGERS_STILL (m), after
 # at least SETTLE_MIN_STEPS steps, and by SETTLE_BUDGET times its v1 count at the latest
@@ -85,18 +87,19 @@ class ScriptedExpert:
         from flowvla_bench.sim.predicates import holds
 
         if fact.predicate in ("On", "In"):
-            return PickPlace(self.scene, *fact.args)
+            return PickPlace(self.scene, *fact.args, version=self.version)
         if holds(self.scene, fact):
             return None
         owner, joint = self.scene.articulation(fact.args[0])
         if fact.predicate in ("TurnOn", "TurnOff"):
             return TurnKnob(self.scene, owner, joint, KNOB_ON if fact.predicate == "TurnOn"
-                            else KNOB_OFF)
+                            else KNOB_OFF, version=self.version)
         info = self.scene.entity(owner).info
         if joint in info.handles:
-            return Drawer(self.scene, owner, joint, open_it=fact.predicate == "Open")
+            return Drawer(self.scene, owner, joint, open_it=fact.predicate == "Open",
+                          version=self.version)
         if joint in info.doors and fact.predicate == "Close":
-            return Door(self.scene, owner, joint)
+            return Door(self.scene, owner, joint, version=self.version)
         raise ValueError(f"the scripted expert cannot {fact.predicate} {fact.args[0]}: "
                          f"{owner}'s joint {joint!r} has no handle")
 

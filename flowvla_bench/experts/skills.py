@@ -19,6 +19,7 @@ from scipy.spatial.transform import Rotation
 from flowvla_bench.sim.scene import BDDLScene
 
 OPEN, CLOSE = -1.0, 1.0
+EXPERT_VERSIONS, EXPERT_VERSION = (1, 2), 2  # scripted.py says how they differ
 # Gripper pointing down, fingers closing along world y (the eef's x axis) at yaw 0.
 R_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 FINGER_HALF_OPEN = 0.04  # m, pad centre to gripper centre when open
@@ -79,8 +80,9 @@ class Skill:
     yaw: float = 0.0  # gripper yaw while pointing down
     phases: list[Phase]
 
-    def __init__(self, scene: BDDLScene):
+    def __init__(self, scene: BDDLScene, version: int = EXPERT_VERSION):
         self.scene = scene
+        self.version = version  # the expert's (scripted.py), where a skill's phases differ
 
     def after(self, phase: str) -> str | None:
         """Called when a phase ends; returns the phase to jump to, if not the next."""
@@ -156,8 +158,9 @@ class Skill:
 class PickPlace(Skill):
     """Grasp ``obj`` (rim or body grasp from its ``ObjectInfo``) and set it on ``target``."""
 
-    def __init__(self, scene: BDDLScene, obj: str, target: str):
-        super().__init__(scene)
+    def __init__(self, scene: BDDLScene, obj: str, target: str,
+                 version: int = EXPERT_VERSION):
+        super().__init__(scene, version)
         self.obj, self.target = obj, target
         ent = scene.entity(obj)
         self.info, self.half_h = ent.info, -float(ent.model.bottom_offset[2])
@@ -171,7 +174,8 @@ class PickPlace(Skill):
             Phase("approach", lambda: np.array([*self.grip[:2], self.approach_z]), OPEN,
                   tol=0.01),
             Phase("descend", lambda: self.grip, OPEN, tol=0.004, ends_on_stall=True),
-            Phase("close", lambda: self.grip, CLOSE, tol=1.0, min_steps=10, max_steps=10, settle=True),
+            Phase("close", lambda: self.grip, CLOSE, tol=1.0, min_steps=10, max_steps=10,
+                  settle=True),
             Phase("lift", lambda: np.array([*self.grip[:2], self.travel_z]), CLOSE, tol=0.008),
             # lowering also corrects xy, so carrying may end a few cm short
             Phase("carry", lambda: self._place_target("above"), CLOSE, tol=0.03, holding=True),
@@ -415,8 +419,9 @@ class PickPlace(Skill):
 class TurnKnob(Skill):
     """Close the fingers on a knob's fin and yaw the wrist until the knob reaches ``goal``."""
 
-    def __init__(self, scene: BDDLScene, owner: str, joint: str, goal: float):
-        super().__init__(scene)
+    def __init__(self, scene: BDDLScene, owner: str, joint: str, goal: float,
+                 version: int = EXPERT_VERSION):
+        super().__init__(scene, version)
         m = scene.mj_model
         self.joint = f"{owner}_{joint}"
         self.body = int(m.jnt_bodyid[m.joint(self.joint).id])
@@ -444,7 +449,8 @@ class TurnKnob(Skill):
             Phase("approach", lambda: np.array([*self.grip[:2], self.approach_z]), OPEN,
                   tol=0.008),
             Phase("descend", lambda: self.grip, OPEN, tol=0.004, ends_on_stall=True),
-            Phase("close", lambda: self.grip, CLOSE, tol=1.0, min_steps=10, max_steps=10, settle=True),
+            Phase("close", lambda: self.grip, CLOSE, tol=1.0, min_steps=10, max_steps=10,
+                  settle=True),
             Phase("turn", lambda: self.grip, CLOSE, tol=1.0, rot=lambda: self.down(
                 self.yaw + self.turn), done=reached, max_steps=60, rot_speed=KNOB_TURN_SPEED),
             Phase("release", lambda: self.grip, OPEN, tol=1.0, min_steps=8, max_steps=8,
@@ -461,8 +467,9 @@ class Drawer(Skill):
     """Open a drawer by closing the fingers around its handle and pulling, or close it by
     pushing the handle; the gripper points at the cabinet front for both."""
 
-    def __init__(self, scene: BDDLScene, owner: str, joint: str, open_it: bool):
-        super().__init__(scene)
+    def __init__(self, scene: BDDLScene, owner: str, joint: str, open_it: bool,
+                 version: int = EXPERT_VERSION):
+        super().__init__(scene, version)
         self.owner, self.open_it = owner, open_it
         self.joint = f"{owner}_{joint}"
         self.site = scene.mj_model.site(f"{owner}_{scene.entity(owner).info.handles[joint]}").id
@@ -511,8 +518,11 @@ class Drawer(Skill):
             *work,
             Phase("back", lambda: np.array([*pre()[:2], self.handle()[2]]), OPEN, tol=0.03,
                   rot=fwd, max_steps=30),
+            # v1 turns back down here (the arm drifts while it turns, so this runs its whole
+            # budget) and the next skill finishes it; v2 rises still pointing at the cabinet
+            # and leaves the whole turn to the next skill
             Phase("lift", lambda: np.array([*pre()[:2], self.handle()[2] + 0.08]), OPEN,
-                  tol=0.03, max_steps=20),  # turning back down; the next skill finishes it
+                  tol=0.03, max_steps=20, rot=fwd if self.version >= 2 else None),
         ]
 
     def handle(self) -> np.ndarray:
@@ -537,8 +547,9 @@ class Door(Skill):
     """Close a hinged door by pushing its outer face with the side of the hand (fingers
     closed, the hand's long side along the door), following the door round."""
 
-    def __init__(self, scene: BDDLScene, owner: str, joint: str):
-        super().__init__(scene)
+    def __init__(self, scene: BDDLScene, owner: str, joint: str,
+                 version: int = EXPERT_VERSION):
+        super().__init__(scene, version)
         m, d = scene.mj_model, scene.mj_data
         self.joint = f"{owner}_{joint}"
         jid = m.joint(self.joint).id

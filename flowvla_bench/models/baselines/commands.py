@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
-
 from dataclasses import fields
+from pathlib import Path
 
 from flowvla_bench.models.baselines.config import (
     CONDITIONING,
@@ -63,6 +62,7 @@ def cmd_train_baseline(args) -> None:
                               data_fraction=args.data_fraction, steps=args.steps,
                               batch_size=args.batch_size, save_every=args.save_every,
                               holdout_every=args.holdout_every, val_every=args.val_every,
+                              keep_every=args.keep_every,
                               threads=args.threads, overrides=overrides)
     last = train(targs)
     rows = [r for r in read_log(out) if r["kind"] == "train"]
@@ -120,6 +120,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--holdout-every", type=int, default=0,
                    help="hold out every n-th demo of each task for a validation loss (0: none)")
     p.add_argument("--val-every", type=int, default=100)
+    p.add_argument("--keep-every", type=int, default=0,
+                   help="also keep the checkpoint of every N-th step as <out>/step_<N>")
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (on a busy 2-core box 1 is much faster than 2)")
     p.set_defaults(func=cmd_train_baseline)

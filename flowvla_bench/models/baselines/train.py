@@ -5,8 +5,8 @@ with linear warmup and cosine decay, gradient clipping, ``threads``; step ``s`` 
 batch indices from ``default_rng([seed, s])`` and its noise and augmentation from a torch
 generator seeded by ``(seed, s)``, so a killed run resumed from ``<out>/last`` continues
 exactly. Each step appends one JSON line to ``<out>/log.jsonl``; ``<out>/last`` is the
-resumable checkpoint (written atomically), ``<out>/step_<N>`` the ``save_every`` ones when
-``keep_every`` asks for them, and ``<out>/run.json`` the run's metadata.
+resumable checkpoint (written atomically), ``<out>/step_<N>`` one every ``keep_every`` steps
+when asked (for learning curves), and ``<out>/run.json`` the run's metadata.
 
 With ``ema_decay`` > 0 a checkpoint's ``model.safetensors`` holds the exponential moving
 average of the weights (``torch.optim.swa_utils.AveragedModel``), what the policy runs;
@@ -78,6 +78,7 @@ class BaselineTrainArgs:
     save_every: int = 200
     holdout_every: int = 0
     val_every: int = 100
+    keep_every: int = 0  # > 0: also keep <out>/step_<N> every N steps (learning curves)
     threads: int | None = None
     overrides: dict[str, Any] | None = None  # any other BaselineConfig field
 
@@ -246,6 +247,8 @@ def _train(args: BaselineTrainArgs) -> Path:
             bar.set_postfix(loss=f"{row['loss']:.4f}")
             if done % args.save_every == 0 or done == cfg.steps:
                 save(last, done)
+            if args.keep_every and done % args.keep_every == 0:
+                save(out / f"step_{done}", done)
             if val is not None and (done % args.val_every == 0 or done == cfg.steps):
                 with open(log_file, "a") as f:
                     f.write(json.dumps({"kind": "val", "step": done, "loss": evaluation_loss(
