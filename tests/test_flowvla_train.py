@@ -207,3 +207,35 @@ def test_bad_checkpoints_get_clear_errors(stage1_ckpt, tmp_path):
     (bad / "model.safetensors").write_bytes((ckpt / "model.safetensors").read_bytes())
     with pytest.raises(CheckpointError, match="does not match config.json"):
         load_checkpoint(bad)
+
+
+def test_data_stored_at_every_step_gives_the_same_keyframe_episodes(synthetic, tmp_path):
+    """``collect --all-frames`` stores an image per step; the world model keeps its stride."""
+    from flowvla_bench.models.flowvla import dataset as D
+
+    data, vq_dir, fast_dir = synthetic
+    vq, fast = VQTokenizer.load(vq_dir), FASTTokenizer.load(fast_dir)
+    dense = []
+    for path in sorted(data.glob("*.hdf5")):
+        out = tmp_path / path.name
+        with h5py.File(path) as src, h5py.File(out, "w") as dst:
+            src.copy(src["data"], dst, name="data")
+            dst["data"].attrs.update(keyframe_every=STRIDE, all_frames=True)
+            for name in dst["data"]:
+                obs = dst[f"data/{name}/obs"]
+                for key in ("agentview_rgb", "eye_in_hand_rgb"):
+                    frames = np.repeat(obs[key][()], STRIDE, axis=0)  # a frame per step
+                    del obs[key]
+                    obs[key] = frames
+                steps = len(obs["agentview_rgb"])
+                del obs["keyframe_index"]
+                obs["keyframe_index"] = np.arange(steps)
+        dense.append(out)
+    sparse = D.load_episodes(sorted(data.glob("*.hdf5")), vq, fast, wrist=True)
+    every = D.load_episodes(dense, vq, fast, wrist=True)
+    assert len(every) == len(sparse)
+    for a, b in zip(sparse, every, strict=True):
+        np.testing.assert_array_equal(a.frames, b.frames)
+        np.testing.assert_array_equal(a.wrist, b.wrist)
+        np.testing.assert_array_equal(a.proprio, b.proprio)
+        assert a.actions == b.actions

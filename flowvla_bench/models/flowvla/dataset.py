@@ -61,14 +61,19 @@ def data_hash(files: list[Path]) -> str:
 
 def _encode_demo(f, name: str, vq, fast, camera: str, wrist: bool) -> dict[str, np.ndarray]:
     base = f"data/{name}"
-    kf = read(f, f"{base}/obs/keyframe_index")
+    stored = read(f, f"{base}/obs/keyframe_index")
+    # data stored at every step (--all-frames) keeps the world model's keyframe stride
+    every = int(f["data"].attrs.get("keyframe_every", 10))
+    keep = np.flatnonzero(stored % every == 0)
+    kf = stored[keep]
     pairs = read(f, f"{base}/flow/pair_index")
     if not np.array_equal(pairs, np.stack([kf[:-1], kf[1:]], 1)):
         raise DatasetError(f"{f.filename}: '{base}/flow/pair_index' is not the consecutive "
-                           "keyframe pairs; recompute it with flowvla-bench flow")
-    out = {"frames": vq.encode(read(f, f"{base}/obs/{camera}_rgb")).numpy(),
+                           f"keyframe pairs ({every} steps apart); recompute it with "
+                           "flowvla-bench flow")
+    out = {"frames": vq.encode(read(f, f"{base}/obs/{camera}_rgb")[keep]).numpy(),
            "flows": vq.encode(read(f, f"{base}/flow_rgb/{camera}")).numpy(),
-           "wrist": (vq.encode(read(f, f"{base}/obs/eye_in_hand_rgb")).numpy() if wrist
+           "wrist": (vq.encode(read(f, f"{base}/obs/eye_in_hand_rgb")[keep]).numpy() if wrist
                      else np.zeros(0, np.int64)),
            "proprio": np.concatenate([read(f, f"{base}/obs/{k}")[kf] for k in PROPRIO_KEYS],
                                      1)}
