@@ -132,7 +132,7 @@ class BaselineConfig:
         return BaselineConfig(**data)
 
 
-# mini is sized for ~10 minutes at 1 thread on the shared 2-core box (docs/baselines.md);
+# BC mini is sized for ~25 minutes at 1 thread on the 2-core box (docs/baselines.md);
 # base is the published scale (ResNet-18 at width 64 on 128 px, Chi et al.'s U-Net widths).
 _BC = BaselineConfig(kind="bc")
 _DP = BaselineConfig(kind="diffusion", chunk=16, execute=10)
@@ -140,7 +140,8 @@ SIZES: dict[str, dict[str, BaselineConfig]] = {
     "bc": {
         "tiny": replace(_BC, image_size=32, width=8, hidden=32, steps=40, batch_size=8,
                         lr=1e-3, warmup_steps=4, ema_decay=0.9),
-        "mini": replace(_BC, image_size=64, width=32, hidden=256, steps=3000, batch_size=32),
+        # the LiberoSpatial recipe of docs/baselines.md: 12 passes over every-step samples
+        "mini": replace(_BC, image_size=64, width=16, hidden=256, epochs=12.0, batch_size=64),
         "base": replace(_BC, image_size=128, width=64, hidden=512, steps=20000,
                         batch_size=64, lr=1e-4, warmup_steps=500),
     },
