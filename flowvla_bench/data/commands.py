@@ -96,8 +96,8 @@ def add_commands(sub) -> None:
                    help="DART: std of correlated noise added to the executed motion (the "
                         "demo keeps the expert's action); 0 = clean demos")
     p.add_argument("--expert-version", type=int, default=2,
-                   help="2: gripper waits end when the fingers stop, phases ramp up; 1: the "
-                        "fixed-count expert of datasets made before")
+                   help="2: a close ends when the fingers are still and the lift ramps up; "
+                        "1: the fixed 10-step close of datasets made before")
     p.set_defaults(func=cmd_collect)
 
     p = sub.add_parser("flow", help="add optical flow and flow maps to datasets, or compare")
