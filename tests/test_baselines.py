@@ -23,7 +23,8 @@ from flowvla_bench.harness.agent import checkpoint_hash, load_spec
 from flowvla_bench.models.baselines import dataset as D
 from flowvla_bench.models.baselines import train as T
 from flowvla_bench.models.baselines.checkpoint import CheckpointError, load_checkpoint
-from flowvla_bench.models.baselines.encoders import ResNet18
+from flowvla_bench.models.baselines.config import BaselineConfig
+from flowvla_bench.models.baselines.encoders import ResNet18, SpatialSoftmax
 from flowvla_bench.models.baselines.policy import BaselinePolicy
 
 INSTRUCTIONS = ["push the red square right", "push the blue square down"]
@@ -95,9 +96,11 @@ def test_sample_chunks_come_from_the_keyframes_and_pad_with_the_last_action(suit
     assert half.episodes == 4, "the first ceil(0.5 * 3) = 2 demos of each of the 2 tasks"
 
 
-@pytest.mark.parametrize("agent,language", [("bc", "minilm"), ("diffusion", "learned")])
-def test_tiny_training_lowers_the_loss(agent, language, suite, tmp_path):
-    args = tiny(agent, suite, tmp_path / "run", language=language)
+@pytest.mark.parametrize("agent,language,pool", [("bc", "minilm", "avg"),
+                                                 ("bc", "minilm", "spatial-softmax"),
+                                                 ("diffusion", "learned", "avg")])
+def test_tiny_training_lowers_the_loss(agent, language, pool, suite, tmp_path):
+    args = tiny(agent, suite, tmp_path / "run", language=language, pool=pool)
     cfg = T.make_config(args)
     samples = T.training_samples(cfg, demo_files(suite))
     norms = (D.Normaliser.fit(samples.actions), D.Normaliser.fit(samples.proprio))
@@ -271,6 +274,26 @@ def test_resnet18_has_torchvisions_layout():
     theirs = {k: tuple(v.shape) for k, v in resnet18(weights=None).state_dict().items()
               if not k.startswith("fc.")}
     assert {k: v for k, v in names.items() if k not in ("mean", "std")} == theirs
+
+
+def test_spatial_softmax_reads_where_a_feature_is_and_average_pooling_cannot():
+    pool = SpatialSoftmax(channels=1, keypoints=1)
+    with torch.no_grad():
+        pool.heat.weight.fill_(1.0)
+        pool.heat.bias.zero_()
+        pool.log_temperature.fill_(np.log(0.01))
+    spots = torch.zeros(2, 1, 4, 4)
+    spots[0, 0, 0, 3] = 1.0  # top right
+    spots[1, 0, 3, 0] = 1.0  # bottom left
+    np.testing.assert_allclose(pool(spots).detach(), [[1, -1], [-1, 1]], atol=1e-3)
+    avg = torch.nn.AdaptiveAvgPool2d(1)
+    assert torch.equal(avg(spots[:1]), avg(spots[1:])), "the average is blind to the place"
+    net = ResNet18(width=8, keypoints=16)
+    out = net(torch.rand(3, 3, 64, 64))
+    assert out.shape == (3, 32) and out.abs().max() <= 1.0
+    with pytest.raises(ValueError, match="unknown pool 'max'; valid: avg, spatial-softmax"):
+        BaselineConfig(pool="max")
+    assert BaselineConfig.from_dict({"kind": "bc"}).pool == "avg", "older checkpoints"
 
 
 @pytest.mark.parametrize("agent", ["bc", "diffusion"])

@@ -20,9 +20,10 @@ PROPRIO_DIMS = {"rot6d": 11, "axis_angle": 8}  # with eef position (3) and finge
 PROPRIO_REPS = tuple(PROPRIO_DIMS)
 # values that checkpoints written before a field existed were trained with
 LEGACY = {"proprio_rep": "axis_angle", "ema_decay": 0.0, "gripper_boost": 0.0,
-          "pad_chunks": False, "epochs": 0.0}
+          "pad_chunks": False, "epochs": 0.0, "pool": "avg"}
 CONDITIONING = ("film", "concat")
 NORMS = ("group", "batch")
+POOLS = ("avg", "spatial-softmax")  # of the last ResNet stage (encoders.py)
 LANGUAGE_DIM = 384  # all-MiniLM-L6-v2's embedding size (the learned table uses it too)
 
 
@@ -40,6 +41,8 @@ class BaselineConfig:
     # --- encoder: torchvision's ResNet-18 layout; width 64 is torchvision's
     width: int = 64
     norm: str = "group"  # GroupNorm as in Diffusion Policy (batch statistics are poor here)
+    pool: str = "avg"  # or "spatial-softmax": ``keypoints`` (x, y) pairs, which keep where
+    keypoints: int = 32  # as robomimic and Diffusion Policy
     # --- language
     language: str = "minilm-centred"  # MiniLM's Spatial instructions differ by cos < 0.005
     conditioning: str = "film"  # FiLM on every ResNet stage (and the head), or head only
@@ -77,7 +80,7 @@ class BaselineConfig:
 
     def __post_init__(self) -> None:
         checks = (("kind", KINDS), ("language", LANGUAGES), ("conditioning", CONDITIONING),
-                  ("norm", NORMS), ("proprio_rep", PROPRIO_REPS))
+                  ("norm", NORMS), ("proprio_rep", PROPRIO_REPS), ("pool", POOLS))
         for name, valid in checks:
             if getattr(self, name) not in valid:
                 raise ValueError(f"unknown {name} {getattr(self, name)!r}; valid: "
@@ -97,6 +100,8 @@ class BaselineConfig:
         if self.gripper_boost < 0 or self.gripper_window < 0 or self.epochs < 0:
             raise ValueError("gripper_boost, gripper_window and epochs must be >= 0, got "
                              f"{self.gripper_boost}, {self.gripper_window}, {self.epochs}")
+        if self.keypoints < 1:
+            raise ValueError(f"keypoints must be >= 1, got {self.keypoints}")
         if self.width % 8 or self.width < 8:
             raise ValueError(f"width must be a positive multiple of 8, got {self.width}")
         if self.image_size < 32:

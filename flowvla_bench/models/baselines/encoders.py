@@ -7,6 +7,12 @@ CPU build of torch 2.13 that the project installs makes ``import torchvision`` f
 (``operator torchvision::nms does not exist``). ``tests/test_baselines.py`` checks the
 layout against torchvision where it imports.
 
+The image features are the last stage's global average, or, with ``pool="spatial-softmax"``,
+the expected image coordinates of ``keypoints`` learned keypoints over the last stage
+(Levine et al. 2016; robomimic's and Diffusion Policy's ResNet encoder). An average keeps
+what is in view but not where: on LiberoSpatial, where the instruction names a bowl by its
+place, that is the information the policy needs.
+
 FiLM (Perez et al.) scales and shifts every channel after each of the four stages,
 ``x * (1 + gamma(l)) + beta(l)``, from the language vector ``l``; the projections start
 at zero, so an untrained FiLM is the identity.
@@ -43,10 +49,31 @@ class BasicBlock(nn.Module):
         return self.relu(self.bn2(self.conv2(out)) + identity)
 
 
-class ResNet18(nn.Module):
-    """torchvision's ResNet-18 without the classifier: (B, 3, H, W) in [0, 1] -> (B, 8w)."""
+class SpatialSoftmax(nn.Module):
+    """(B, C, H, W) -> (B, 2K): per keypoint, the softmax-weighted mean (x, y) in [-1, 1]
+    of a 1x1-conv heat map, with a learned temperature (robomimic's ``SpatialSoftmax``)."""
 
-    def __init__(self, width: int = 64, norm: str = "group", film_dim: int = 0):
+    def __init__(self, channels: int, keypoints: int):
+        super().__init__()
+        self.heat = nn.Conv2d(channels, keypoints, 1)
+        self.log_temperature = nn.Parameter(torch.zeros(()))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, _, h, w = x.shape
+        heat = self.heat(x).flatten(2) / self.log_temperature.exp()  # (B, K, HW)
+        attention = torch.softmax(heat, dim=-1)
+        ys, xs = torch.meshgrid(torch.linspace(-1, 1, h, device=x.device),
+                                torch.linspace(-1, 1, w, device=x.device), indexing="ij")
+        grid = torch.stack([xs.reshape(-1), ys.reshape(-1)], dim=-1)  # (HW, 2)
+        return (attention @ grid).flatten(1)
+
+
+class ResNet18(nn.Module):
+    """torchvision's ResNet-18 without the classifier: (B, 3, H, W) in [0, 1] -> (B, D), with
+    D = 8 * width (average pool) or 2 * keypoints (spatial softmax)."""
+
+    def __init__(self, width: int = 64, norm: str = "group", film_dim: int = 0,
+                 keypoints: int = 0):
         super().__init__()
         self.conv1 = nn.Conv2d(3, width, 7, 2, 3, bias=False)
         self.bn1 = norm_layer(norm, width)
@@ -60,7 +87,8 @@ class ResNet18(nn.Module):
             setattr(self, f"layer{i + 1}", layer)
             inplanes = p
         self.avgpool = nn.AdaptiveAvgPool2d(1)
-        self.out_dim = planes[-1]
+        self.keypoints = SpatialSoftmax(planes[-1], keypoints) if keypoints else None
+        self.out_dim = 2 * keypoints if keypoints else planes[-1]
         self.film = None
         if film_dim:
             self.film = nn.ModuleList(nn.Linear(film_dim, 2 * p) for p in planes)
@@ -79,6 +107,8 @@ class ResNet18(nn.Module):
             if self.film is not None:
                 gamma, beta = self.film[i](lang).chunk(2, dim=-1)
                 x = x * (1 + gamma[..., None, None]) + beta[..., None, None]
+        if self.keypoints is not None:
+            return self.keypoints(x)
         return torch.flatten(self.avgpool(x), 1)
 
 
@@ -99,11 +129,11 @@ class ObservationEncoder(nn.Module):
     conditioning vector."""
 
     def __init__(self, width: int, norm: str, wrist: bool, proprio_dim: int, lang_dim: int,
-                 film: bool):
+                 film: bool, keypoints: int = 0):
         super().__init__()
         film_dim = lang_dim if film else 0
-        self.agentview = ResNet18(width, norm, film_dim)
-        self.wrist = ResNet18(width, norm, film_dim) if wrist else None
+        self.agentview = ResNet18(width, norm, film_dim, keypoints)
+        self.wrist = ResNet18(width, norm, film_dim, keypoints) if wrist else None
         self.lang = nn.Sequential(nn.Linear(lang_dim, 128), nn.ReLU())
         self.proprio_dim = proprio_dim
         self.out_dim = self.agentview.out_dim * (2 if wrist else 1) + 128 + self.proprio_dim

@@ -49,7 +49,8 @@ class BaselineNet(nn.Module, abc.ABC):
             self.register_buffer("language_mean", torch.zeros(LANGUAGE_DIM))
         self.encoder = ObservationEncoder(cfg.width, cfg.norm, cfg.wrist,
                                           PROPRIO_DIMS[cfg.proprio_rep] if cfg.proprio else 0,
-                                          LANGUAGE_DIM, cfg.conditioning == "film")
+                                          LANGUAGE_DIM, cfg.conditioning == "film",
+                                          cfg.keypoints if cfg.pool == "spatial-softmax" else 0)
 
     def features(self, batch: dict[str, torch.Tensor], generator: torch.Generator | None = None,
                  augment: bool = False) -> torch.Tensor:

@@ -60,6 +60,7 @@ __all__ = ["BaselineTrainArgs", "train", "read_log", "evaluation_loss", "initial
 # but these decide the network and its data)
 RAW = "raw.safetensors"  # the raw weights beside an EMA checkpoint's averaged ones
 ARCHITECTURE = ("kind", "image_size", "wrist", "proprio", "proprio_rep", "width", "norm",
+                "pool", "keypoints",
                 "language", "pad_chunks",
                 "conditioning", "chunk", "hidden", "down_dims", "step_embed_dim",
                 "kernel_size", "n_groups", "train_timesteps")
