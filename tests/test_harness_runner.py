@@ -220,3 +220,32 @@ def test_an_rgb_agent_sees_only_the_cameras_it_reads(tmp_path, monkeypatch):
     spec = write_spec(tmp_path / "wrist.toml", f"{MODULE}:WristOnlyAgent")
     records = run(config(str(spec), tmp_path / "out", trials=1, max_steps=12))
     assert records[0]["failure_reason"] == "step limit 12 reached", records[0]["failure_reason"]
+
+
+def test_a_rerun_with_another_seed_or_other_settings_runs_its_own_episodes(
+        tmp_path, monkeypatch):
+    from flowvla_bench.harness import runner
+    from flowvla_bench.harness.episode import Outcome
+
+    ran = []
+
+    def run_jobs(cfg, jobs, sink):  # records each planned episode without simulating it
+        ran.append([(j.trial, j.seed) for j in jobs])
+        for job in jobs:
+            sink.finish(job, Outcome(task="t"))
+
+    monkeypatch.setattr(runner, "run_jobs", run_jobs)
+    out = tmp_path / "records.jsonl"
+    run(config("random", out))
+    assert len(run(config("random", out))) == 2 and len(ran) == 1, "the same run: nothing"
+    seeded = run(config("random", out, seed=5))
+    assert [r["seed"] for r in seeded] == [5, 6], "only this seed's records are reported"
+    chunked = write_spec(tmp_path / "random.toml",
+                         "flowvla_bench.harness.builtin_agents:RandomAgent", chunk=3)
+    run(config(str(chunked), out))
+    assert ran == [[(0, 0), (1, 1)], [(0, 5), (1, 6)], [(0, 0), (1, 1)]]
+    lines = [json.loads(line) for line in out.read_text().splitlines()]
+    out.write_text("".join(json.dumps({k: v for k, v in r.items() if k != "settings_hash"})
+                           + "\n" for r in lines[:2]))
+    run(config("random", out))
+    assert len(ran) == 3, "records from before settings_hash resume as the same settings"

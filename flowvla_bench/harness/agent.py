@@ -67,6 +67,12 @@ class AgentSpec:
     def checkpoint_hash(self) -> str | None:
         return None if self.checkpoint is None else checkpoint_hash(self.checkpoint)
 
+    def settings_hash(self) -> str:
+        """sha256 (first 16 hex digits) of what the spec sets besides its checkpoint: the
+        class, ``[settings]`` and ``[env]``."""
+        text = json.dumps([self.cls, self.settings, self.env], sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
     def env_kwargs(self) -> dict[str, Any]:
         """gym.make keywords: the render settings of the checkpoint's training data (an
         agent is evaluated in frames made the way its data was), then the spec's ``[env]``."""

@@ -21,15 +21,16 @@ logger = logging.getLogger(__name__)
 
 # The fields every episode record carries (DESIGN.md "Results", plus failure_reason).
 EPISODE_FIELDS = (
-    "agent", "checkpoint", "checkpoint_hash", "train_seed", "suite", "task", "task_index",
-    "variant", "trial", "init_state", "seed", "max_steps", "success", "grasp", "steps",
-    "wall_s", "failure_reason", "version", "git_sha", "command",
+    "agent", "checkpoint", "checkpoint_hash", "settings_hash", "train_seed", "suite", "task",
+    "task_index", "variant", "trial", "init_state", "seed", "max_steps", "success", "grasp",
+    "steps", "wall_s", "failure_reason", "version", "git_sha", "command",
 )
 # Fields that must be present and non-empty for a record to count as having provenance.
 PROVENANCE_FIELDS = ("agent", "version", "git_sha", "command")
-# Two records with the same key are the same episode: a resumed run skips it.
-EPISODE_KEY = ("agent", "checkpoint_hash", "train_seed", "suite", "task_index", "variant",
-               "trial", "max_steps")
+# Two records with the same key are the same episode: a resumed run skips it. A record made
+# before settings_hash was recorded is taken to have the settings of the run resuming it.
+EPISODE_KEY = ("agent", "checkpoint_hash", "settings_hash", "train_seed", "suite", "task_index",
+               "variant", "trial", "seed", "max_steps")
 
 
 def episode_key(record: dict[str, Any]) -> tuple:

@@ -5,8 +5,8 @@ episode at a time and sends the outcome back. The parent alone writes records, s
 record exists only for a finished episode. A worker that dies (segfault, ``os._exit``,
 OOM kill) is restarted and its episode retried once; a second death is recorded as a
 failed episode with the reason. Rerunning the same command skips every episode that
-already has a record (same agent, checkpoint hash, training seed, suite, task, variant,
-trial and step limit).
+already has a record (same agent, checkpoint hash, settings hash, training seed, suite,
+task, variant, trial, episode seed and step limit).
 """
 
 from __future__ import annotations
@@ -99,7 +99,8 @@ def static_fields(cfg: RunConfig) -> dict[str, Any]:
 
     static = {"kind": "episode", "agent": cfg.spec.name,
               "checkpoint": str(cfg.spec.checkpoint) if cfg.spec.checkpoint else None,
-              "checkpoint_hash": cfg.spec.checkpoint_hash(), "train_seed": cfg.spec.train_seed,
+              "checkpoint_hash": cfg.spec.checkpoint_hash(),
+              "settings_hash": cfg.spec.settings_hash(), "train_seed": cfg.spec.train_seed,
               "env_kwargs": cfg.spec.env_kwargs(), "command": cfg.command, **provenance()}
     clash = sorted(set(cfg.extra) & (set(static) | set(EPISODE_FIELDS)))
     if clash:
@@ -327,10 +328,13 @@ def run(cfg: RunConfig) -> list[dict[str, Any]]:
     static = static_fields(cfg)
     wanted = {episode_key({**static, **make_record(static, j, Outcome(task=""))}): j
               for j in jobs}
-    old = []
+    old, done = [], set()
     if cfg.out_file.exists():
-        old = [r for r in read_records(cfg.out_file).records if episode_key(r) in wanted]
-    done = {episode_key(r) for r in old}
+        for r in read_records(cfg.out_file).records:  # (no settings_hash: made before it was)
+            key = episode_key({"settings_hash": static["settings_hash"], **r})
+            if key in wanted:
+                old.append(r)
+                done.add(key)
     todo = [j for k, j in wanted.items() if k not in done]
     logger.info("%d episodes planned, %d already recorded, %d to run", len(jobs),
                 len(done), len(todo))
