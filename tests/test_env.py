@@ -113,6 +113,17 @@ def test_unknown_task_lists_valid_ones(env):
         env.reset(options={"colour": "x"})
 
 
+def test_camera_sizes_and_init_states_of_the_wrong_kind_or_range_are_refused(env):
+    from flowvla_bench.envs.task_env import TaskSuiteEnv
+
+    for size in (0, -4, 100_000, 64.0, True):
+        with pytest.raises(ValueError, match=rf"camera_size must be an int in 1..480 .*got {size}"):
+            TaskSuiteEnv(camera_size=size)
+    for state in (True, 1.0):  # never read as state 1
+        with pytest.raises(ValueError, match=rf"init_state must be an int in 0..49, got {state}"):
+            env.reset(options={"task": 0, "init_state": state})
+
+
 def test_unknown_suite_obs_mode_and_tessellation():
     from flowvla_bench.envs.task_env import TaskSuiteEnv
 

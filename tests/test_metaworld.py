@@ -53,6 +53,15 @@ def test_same_observation_dict_and_info_keys(mt10):
     assert info["success"] is False and reward == 0.0 and not terminated
 
 
+def test_camera_sizes_and_init_states_of_the_wrong_kind_or_range_are_refused(mt10):
+    for size in (0, 100_000, 64.0):
+        with pytest.raises(ValueError, match=rf"camera_size must be an int in 1..480 .*got {size}"):
+            MetaWorldEnv(camera_size=size)
+    for state in (True, 1.0):
+        with pytest.raises(ValueError, match=rf"init_state must be an int in 0..49, got {state}"):
+            mt10.reset(options={"task": 0, "init_state": state})
+
+
 def test_same_seed_gives_the_same_episode(mt10):
     actions = np.random.default_rng(0).uniform(-1, 1, (20, 4))
 

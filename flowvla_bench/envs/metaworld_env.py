@@ -25,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from flowvla_bench.envs.cameras import CAMERA_NAMES, check_cameras
+from flowvla_bench.envs.cameras import CAMERA_NAMES, check_camera_size, check_cameras
 
 logger = logging.getLogger(__name__)
 
@@ -156,6 +156,7 @@ class MetaWorldEnv(gym.Env):
                  task: int | str | None = None, camera_size: int = 128, obs_mode: str = "rgb",
                  render_mode: str | None = None, cameras: tuple[str, ...] = CAMERA_NAMES):
         self.cameras = check_cameras(cameras)
+        check_camera_size(camera_size)
         if obs_mode not in ("rgb", "proprio"):
             raise ValueError(f"obs_mode must be 'rgb' or 'proprio', got {obs_mode!r}")
         if render_mode not in (None, "rgb_array"):
@@ -237,7 +238,8 @@ class MetaWorldEnv(gym.Env):
         state = options.get("init_state")
         if state is None:
             state = int(self.np_random.integers(INIT_STATES_PER_TASK))
-        if not (isinstance(state, (int, np.integer)) and 0 <= state < INIT_STATES_PER_TASK):
+        if isinstance(state, bool) or not (isinstance(state, (int, np.integer))
+                                           and 0 <= state < INIT_STATES_PER_TASK):
             raise ValueError(f"init_state must be an int in 0..{INIT_STATES_PER_TASK - 1}, "
                              f"got {state!r}")
         self._load_task(index)

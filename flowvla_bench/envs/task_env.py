@@ -12,7 +12,7 @@ from gymnasium import spaces
 from scipy.spatial.transform import Rotation
 
 from flowvla_bench.envs import variants
-from flowvla_bench.envs.cameras import CAMERA_NAMES, check_cameras
+from flowvla_bench.envs.cameras import CAMERA_NAMES, check_camera_size, check_cameras
 from flowvla_bench.envs.suites import INIT_STATES_PER_TASK, Suite, bddl_file_suite, get_suite
 from flowvla_bench.sim.bddl import load_bddl
 from flowvla_bench.sim.episode_metrics import EpisodeMetrics
@@ -69,6 +69,7 @@ class TaskSuiteEnv(gym.Env):
                  tessellation: str = "coarse", cameras: tuple[str, ...] = CAMERA_NAMES):
         check_tessellation(tessellation)  # now: the renderer is only made on first use
         check_robot_mesh(robot_mesh)
+        check_camera_size(camera_size)
         if obs_mode not in ("rgb", "proprio"):
             raise ValueError(f"obs_mode must be 'rgb' or 'proprio', got {obs_mode!r}")
         if render_mode not in (None, "rgb_array"):
@@ -184,7 +185,8 @@ class TaskSuiteEnv(gym.Env):
         n_states = self.suite.init_states_per_task
         if state is None:
             state = int(self.np_random.integers(n_states))
-        if not (isinstance(state, (int, np.integer)) and 0 <= state < n_states):
+        if isinstance(state, bool) or not (isinstance(state, (int, np.integer))
+                                           and 0 <= state < n_states):
             raise ValueError(f"init_state must be an int in 0..{n_states - 1}, got {state!r}")
         self._load_task(index, variant.level("distractors"))
         self.scene.reset()
