@@ -81,3 +81,39 @@ def test_demo_files_of_several_suites_are_one_sorted_set_and_bad_paths_are_named
         demo_files([one, tmp_path / "nowhere"])
     with pytest.raises(DatasetError, match=r"no dataset files \(\*_demo.hdf5\) in .*collect"):
         demo_files(two / ".parts")
+
+
+def _demos(path, bad_key=None, bad_value=np.nan):
+    """Two complete 20-step demos (keyframes every 10 steps); ``bad_key`` of demo_1 gets
+    ``bad_value`` at step 3."""
+    with h5py.File(path, "w") as f:
+        f.create_group("data").attrs["language_instruction"] = "push the square"
+        for d in range(2):
+            g = f.create_group(f"data/demo_{d}")
+            g["actions"] = np.zeros((20, 7))
+            for key, width in (("ee_pos", 3), ("ee_ori", 3), ("gripper_states", 2)):
+                g[f"obs/{key}"] = np.zeros((20, width))
+            g["obs/keyframe_index"] = np.array([0, 10])
+            g["obs/agentview_rgb"] = np.zeros((2, 8, 8, 3), np.uint8)
+            if d == 1 and bad_key is not None:
+                g[bad_key][3, 0] = bad_value
+    return path
+
+
+def test_nan_or_inf_in_actions_or_proprio_is_refused_at_load_naming_file_and_demo(tmp_path):
+    from flowvla_bench.models.baselines.dataset import load_samples
+    from flowvla_bench.models.flowvla.dataset import load_episodes
+
+    good = _demos(tmp_path / "good_demo.hdf5")
+    assert len(load_samples([good], image_size=8, chunk=10)) == 4, "finite data loads"
+    nan = _demos(tmp_path / "nan_demo.hdf5", "actions")
+    with pytest.raises(DatasetError, match=r"nan_demo.hdf5: demo 'demo_1' has NaN or inf in "
+                                           r"'actions' \(first at step 3\)"):
+        load_samples([nan], image_size=8, chunk=10)
+    inf = _demos(tmp_path / "inf_demo.hdf5", "obs/ee_pos", np.inf)
+    with pytest.raises(DatasetError, match="inf_demo.hdf5: demo 'demo_1' has NaN or inf in "
+                                           "'obs/ee_pos'"):
+        load_samples([inf], image_size=8, chunk=10)
+    with pytest.raises(DatasetError, match="inf_demo.hdf5: demo 'demo_1' has NaN or inf in "
+                                           "'obs/ee_pos'"):
+        load_episodes([inf], vq=None, fast=None)

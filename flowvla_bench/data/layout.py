@@ -25,6 +25,7 @@ every step, and then ``keyframe_index == arange(T)``, exactly LIBERO's layout.
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +34,8 @@ import numpy as np
 
 DEMO_KEYS = ("actions", "states", "rewards", "dones")
 OPTIONAL_DEMO_KEYS = ("executed_actions",)  # only in noise-injected (DART) demos
-LOW_DIM_OBS = ("ee_pos", "ee_ori", "gripper_states", "joint_states")
+PROPRIO_OBS = ("ee_pos", "ee_ori", "gripper_states")  # the env's proprio vector, in order
+LOW_DIM_OBS = (*PROPRIO_OBS, "joint_states")
 IMAGE_OBS = {"agentview_rgb": "agentview", "eye_in_hand_rgb": "eye_in_hand"}  # key -> camera
 KEYFRAME_INDEX = "keyframe_index"
 IMAGE_CONVENTION = "opencv"  # upright (row 0 at the top), not OpenGL-flipped
@@ -134,6 +136,18 @@ def read_demo(f: h5py.File, name: str) -> dict[str, Any]:
             raise DatasetError(f"{f.filename}: '{base}/obs/{key}' has {len(demo['obs'][key])} "
                                f"images, '{base}/obs/{KEYFRAME_INDEX}' lists {len(kf)}")
     return demo
+
+
+def check_finite(f: h5py.File, names: Iterable[str]) -> None:
+    """Refuse demos with NaN or inf in their actions or proprio (a policy trained on them
+    reaches loss=nan), naming the file, the demo, the key and the first bad step."""
+    for name in names:
+        for key in ("actions", *(f"obs/{k}" for k in PROPRIO_OBS)):
+            array = read(f, f"data/{name}/{key}")
+            bad = np.flatnonzero(~np.isfinite(array.reshape(len(array), -1)).all(1))
+            if len(bad):
+                raise DatasetError(f"{f.filename}: demo '{name}' has NaN or inf in '{key}' "
+                                   f"(first at step {bad[0]}); collect it again or drop it")
 
 
 # how a dataset's frames were rendered, with the values of the days before each was recorded

@@ -30,7 +30,7 @@ import torch
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
-from flowvla_bench.data.layout import DatasetError, demo_names, open_dataset, read
+from flowvla_bench.data.layout import DatasetError, check_finite, demo_names, open_dataset, read
 from flowvla_bench.models.flowvla.dataset import PROPRIO_KEYS, data_hash
 
 __all__ = ["Samples", "Normaliser", "load_samples", "data_hash", "resize", "proprio_features",
@@ -157,6 +157,7 @@ def load_samples(files: list[Path], image_size: int, chunk: int, require: int = 
                     if holdout_every and i % holdout_every == holdout_every - 1]
             rest = [n for n in names if n not in held]
             chosen = held if split == "val" else rest[:math.ceil(data_fraction * len(rest))]
+            check_finite(f, chosen)
             for name in chosen:
                 base = f"data/{name}"
                 kf = read(f, f"{base}/obs/keyframe_index")

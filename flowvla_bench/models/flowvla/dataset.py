@@ -28,6 +28,7 @@ from tqdm import tqdm
 
 from flowvla_bench.data.layout import (
     DatasetError,
+    check_finite,
     demo_names,
     open_dataset,
     read,
@@ -109,6 +110,7 @@ def load_episodes(files: list[Path], vq, fast, camera: str = "agentview", wrist:
         try:
             instruction = str(f["data"].attrs["language_instruction"])
             names = demo_names(f)
+            check_finite(f, names)
             if tokenizer_key and cache.is_file():
                 arrays = load_file(str(cache))
             else:
