@@ -69,12 +69,17 @@ def cmd_expert(args) -> None:
 def exit_on_bad_input(run: Callable[[], None]) -> None:
     """Runs a command (this CLI's, or a script's ``main``): bad input, which raises
     ``ValueError`` naming what is wrong, ends in one ``error:`` line and exit status 2
-    instead of a traceback. Nothing already written is touched."""
+    instead of a traceback; a path that cannot be written or read (read-only, a full disk,
+    a folder where a file belongs: ``OSError``) in one such line and exit status 1. Nothing
+    already written is touched."""
     try:
         run()
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(2) from exc
+    except OSError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(1) from exc
 
 
 def main(argv: list[str] | None = None) -> None:

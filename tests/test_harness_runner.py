@@ -249,3 +249,25 @@ def test_a_rerun_with_another_seed_or_other_settings_runs_its_own_episodes(
                            + "\n" for r in lines[:2]))
     run(config("random", out))
     assert len(ran) == 3, "records from before settings_hash resume as the same settings"
+
+
+
+def test_an_output_path_that_cannot_be_written_is_one_error_line(tmp_path, capsys):
+    from flowvla_bench.cli import main
+
+    run_args = ["run", "--agent", "random", "--suite", "libero_spatial", "--tasks", "0",
+                "--trials", "1", "--max-steps", "2", "--out"]
+    folder, file = tmp_path / "records.jsonl", tmp_path / "file.txt"
+    folder.mkdir()
+    file.write_text("kept\n")
+    records = tmp_path / "records.json"
+    records.write_text('{"agent": "a", "suite": "s", "task": "t", "success": true}\n')
+    for args, why in ((run_args + [str(folder)], "[Errno 21] Is a directory"),
+                      (run_args + [str(file / "out")], "[Errno 20] Not a directory"),
+                      (["table", str(records), "--csv", str(folder)], "[Errno 21]")):
+        with pytest.raises(SystemExit) as exit_:
+            main(args)
+        err = capsys.readouterr().err
+        assert exit_.value.code == 1 and err.startswith(f"error: {why}"), err
+        assert err.count("\n") == 1, f"one line, no traceback: {err}"
+    assert not list(folder.iterdir()) and file.read_text() == "kept\n", "nothing touched"
