@@ -1,3 +1,8 @@
+import os
+import signal
+import subprocess
+import sys
+
 import pytest
 
 from flowvla_bench.envs.suites import get_suite
@@ -22,3 +27,21 @@ def drawer_scene(spatial, drawer_index):
     scene = BDDLScene(load_bddl(spatial.task_files[drawer_index]))
     yield scene
     scene.close()
+
+
+@pytest.fixture(scope="session")
+def fresh_python():
+    """``run(script, timeout, env)``: the script in a fresh interpreter, as a user runs it. A
+    hang fails the test, after killing the script and every process it forked."""
+    def run(script: str, timeout: float = 60, env: dict | None = None):
+        proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=env,
+                                start_new_session=True)
+        try:
+            out, err = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            out, err = proc.communicate()
+            pytest.fail(f"hung for {timeout} s (killed); stdout:\n{out}\nstderr:\n{err[-3000:]}")
+        return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+    return run

@@ -202,6 +202,59 @@ def test_async_vector_env_steps():
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]
 
 
+FORKED_VECTOR_ENVS_SCRIPT = """
+import gymnasium as gym
+import flowvla_bench
+from stable_baselines3.common.vec_env import SubprocVecEnv
+
+ID = "FlowVLA/LiberoSpatial-T02-v0"
+
+def make():
+    return gym.make(ID, camera_size=32)
+
+env = make()
+env.reset(seed=0)  # the parent renders, and keeps its env open
+try:
+    gym.make_vec(ID, num_envs=1, vectorization_mode="async", camera_size=32).reset(seed=0)
+except RuntimeError as exc:  # the worker's error, passed on
+    print("async refused:", exc)
+try:
+    SubprocVecEnv([make], start_method="fork").reset()
+except EOFError:  # the worker died of it
+    print("SubprocVecEnv refused")
+env.close()
+envs = gym.make_vec(ID, num_envs=2, vectorization_mode="async", camera_size=32)  # forks
+assert envs.reset(seed=0)[0]["agentview_rgb"].shape == (2, 32, 32, 3)
+envs.close()
+vec = SubprocVecEnv([make, make], start_method="fork")
+assert vec.reset()["agentview_rgb"].shape == (2, 32, 32, 3)
+vec.close()
+print("ok")
+"""
+
+
+def test_forked_vector_envs_render_after_the_parent_closed_its_env_and_never_hang(
+        fresh_python):
+    """gymnasium's AsyncVectorEnv and SB3's SubprocVecEnv with fork, after the parent has
+    rendered: they work once its env is closed; before, they raise naming the fix."""
+    out = fresh_python(FORKED_VECTOR_ENVS_SCRIPT, timeout=120)
+    assert out.returncode == 0 and out.stdout.endswith("ok\n"), out.stdout + out.stderr[-3000:]
+    why = "this process was forked from one that had rendered"
+    assert f"async refused: {why}" in out.stdout, out.stdout
+    assert "SubprocVecEnv refused" in out.stdout and why in out.stderr, out.stderr[-3000:]
+
+
+def test_a_script_that_never_closes_its_env_or_raises_in_reset_exits_cleanly(fresh_python):
+    script = ("import gymnasium as gym, flowvla_bench\n"
+              "env = gym.make('FlowVLA/LiberoSpatial-T00-v0', camera_size=32)\n"
+              "env.reset(seed=0)\n"  # renders, and is never closed
+              "env.reset(options={'init_state': 99})\n")
+    out = fresh_python(script)
+    assert out.returncode == 1, out.stderr
+    assert out.stderr.count("Traceback") == 1, f"only the script's own error:\n{out.stderr}"
+    assert out.stderr.rstrip().endswith("init_state must be an int in 0..49, got 99")
+
+
 def test_malformed_or_unplaceable_task_files_raise_clear_errors(spatial, tmp_path):
     from flowvla_bench.sim.bddl import BDDLError, load_bddl
     from flowvla_bench.sim.scene import BDDLScene

@@ -110,14 +110,13 @@ class _Renderer:
     """``mujoco.Renderer`` with shadows, MSAA and reflections off; images upright."""
 
     def __init__(self, model, data, size: int):
-        import mujoco
-
+        from flowvla_bench.sim import gl_contexts
         from flowvla_bench.sim.rendering import make_fast
 
         make_fast(model)
         self.data = data
-        self._renderer = mujoco.Renderer(model, height=size, width=size)
-        self._finalizer = weakref.finalize(self, self._renderer.close)
+        self._renderer = gl_contexts.new_context(model, size, size)
+        self._finalizer = weakref.finalize(self, gl_contexts.free, [self._renderer])
         # A camera whose up axis points down renders upside down: rotate its image 180 deg.
         self._rolled = {name: bool(data.cam(name).xmat.reshape(3, 3)[2, 1] < 0)
                         for name in CAMERAS.values()}

@@ -22,13 +22,12 @@ quads) cost more than the draw calls themselves. Only ``model.vis.quality`` chan
 
 from __future__ import annotations
 
-import os
 import weakref
 
 import mujoco
 import numpy as np
 
-from flowvla_bench.sim.gl_backend import GL_PACKAGES
+from flowvla_bench.sim import gl_contexts
 
 # robosuite names the Panda's pedestal "fixed_mount0_": its visual mesh alone has 33k triangles
 ROBOT_PREFIXES = ("robot0_", "gripper0_", "mount0_", "fixed_mount0_")
@@ -143,9 +142,7 @@ class SceneRenderer:
         # One GL context per camera drawn in one call (``render_many``), made on first use
         self._contexts: list[mujoco.Renderer] = []
         self._renderer = self._context(0)
-        # Free the GL contexts before interpreter teardown, or EGL prints a traceback at exit
-        # (made after the first context: atexit runs this before EGL's own exit hook).
-        self._finalizer = weakref.finalize(self, _close_all, self._contexts)
+        self._finalizer = weakref.finalize(self, gl_contexts.free, self._contexts)
         self._option = mujoco.MjvOption()
         self._option.geomgroup[:] = 0
         self._option.geomgroup[VISUAL_GROUP] = 1
@@ -183,15 +180,7 @@ class SceneRenderer:
 
     def _context(self, slot: int) -> mujoco.Renderer:
         while len(self._contexts) <= slot:
-            try:
-                self._contexts.append(mujoco.Renderer(self.model, *self._size))
-            except Exception as exc:  # GL context creation fails in many ways; name the fix
-                backend = os.environ.get("MUJOCO_GL", "?")
-                raise RuntimeError(
-                    f"could not create a {backend} OpenGL context ({exc}). Install "
-                    f"{GL_PACKAGES.get(backend, 'a headless GL library')} or set "
-                    f"MUJOCO_GL=osmesa with {GL_PACKAGES['osmesa']} installed"
-                ) from exc
+            self._contexts.append(gl_contexts.new_context(self.model, *self._size))
         return self._contexts[slot]
 
     def _update(self, camera: str, renderer: mujoco.Renderer | None = None) -> None:
@@ -279,8 +268,3 @@ class SceneRenderer:
 
     def close(self) -> None:
         self._finalizer()
-
-
-def _close_all(contexts: list[mujoco.Renderer]) -> None:
-    for renderer in contexts:
-        renderer.close()
