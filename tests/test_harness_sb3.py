@@ -1,6 +1,7 @@
 """The sb3 agent: a PPO model.zip trained on StateObservation, evaluated through --agent."""
 
 import json
+import zipfile
 
 import gymnasium as gym
 import numpy as np
@@ -75,12 +76,10 @@ def test_sb3_agent_refuses_models_that_need_unpickling(tmp_path):
     env = state_env()
     PPO("MlpPolicy", env, n_steps=64, batch_size=32, device="cpu",
         policy_kwargs={"activation_fn": torch.nn.Tanh}).save(tmp_path / "model.zip")
-    agent = SB3Agent(checkpoint=tmp_path / "model.zip")
+    env.close()
     with pytest.raises(ValueError, match=r"\['policy_kwargs'\] can only be loaded by "
                                          "unpickling; set trust_pickle"):
-        agent.reset("", {"observation_space": env.observation_space,
-                         "action_space": env.action_space})
-    env.close()
+        SB3Agent(checkpoint=tmp_path / "model.zip")
 
 
 def test_sb3_spec_without_checkpoint_says_how_to_give_one():
@@ -88,3 +87,44 @@ def test_sb3_spec_without_checkpoint_says_how_to_give_one():
     assert spec.checkpoint is None
     with pytest.raises(ValueError, match="needs a checkpoint"):
         SB3Agent(checkpoint=None)
+
+
+class Flat(gym.Env):
+    """A do-nothing env: just the spaces a model is made for."""
+
+    def __init__(self, obs: int, act: int):
+        self.observation_space = gym.spaces.Box(-1, 1, (obs,), np.float32)
+        self.action_space = gym.spaces.Box(-1, 1, (act,), np.float32)
+
+
+def test_a_corrupt_or_incompatible_model_zip_is_refused_when_the_agent_is_built(tmp_path):
+    from stable_baselines3 import SAC
+
+    (tmp_path / "junk.zip").write_bytes(b"not a zip")
+    PPO("MlpPolicy", Flat(5, 1), device="cpu").save(tmp_path / "one_action.zip")
+    SAC("MlpPolicy", Flat(5, 7), buffer_size=10, device="cpu").save(tmp_path / "sac.zip")
+    PPO("MlpPolicy", Flat(5, 7), device="cpu").save(tmp_path / "ppo.zip")
+    with zipfile.ZipFile(tmp_path / "ppo.zip") as src, \
+            zipfile.ZipFile(tmp_path / "bad_weights.zip", "w") as dst:
+        for item in src.namelist():
+            dst.writestr(item, b"junk" if item == "policy.pth" else src.read(item))
+    for name, why in (("junk", "junk.zip: not a stable-baselines3 model.zip"),
+                      ("one_action", r"observations \(5,\) and actions \(1,\); the sb3 agent "
+                                     r"needs flat state vectors and actions \(7,\)"),
+                      ("sac", "policy comes from stable_baselines3.sac.policies, not from "
+                              "stable_baselines3.common.policies as PPO's: set algo"),
+                      ("bad_weights", "cannot be loaded as a PPO MlpPolicy model")):
+        with pytest.raises(ValueError, match=why):
+            SB3Agent(checkpoint=tmp_path / f"{name}.zip", algo="PPO")
+
+
+def test_a_model_of_another_tasks_observations_stops_the_run_with_one_error(tmp_path, capsys):
+    PPO("MlpPolicy", Flat(5, 7), device="cpu").save(tmp_path / "model.zip")
+    out = tmp_path / "sb3.jsonl"
+    with pytest.raises(SystemExit):
+        main(["run", "--agent", "sb3", "--checkpoint", str(tmp_path / "model.zip"),
+              "--suite", "libero_spatial", "--tasks", "0", "--trials", "2", "--max-steps", "5",
+              "--out", str(out)])
+    err = capsys.readouterr().err.splitlines()[-1]
+    assert err.startswith("error: agent sb3: ") and "observes vectors of shape (5,)" in err, err
+    assert not out.exists() or not out.read_text(), "no episode recorded as failed"

@@ -45,6 +45,12 @@ ACTION_DIM = 7
 SPEC_KEYS = {"class", "checkpoint", "train_seed", "settings", "env", "description"}
 
 
+class IncompatibleAgent(ValueError):
+    """Raised by an agent's ``reset`` that cannot act in this env at all (e.g. a model of
+    observations of another shape): the run stops with the message, instead of every
+    episode failing."""
+
+
 @runtime_checkable
 class Agent(Protocol):
     observation: str

@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from flowvla_bench.harness.agent import ACTION_DIM, IncompatibleAgent
+
 logger = logging.getLogger(__name__)
 
 
@@ -75,10 +77,13 @@ class SB3Agent:
     """Any stable-baselines3 ``model.zip`` (``algo`` names the family: PPO, SAC, ...),
     acting on ``StateObservation`` vectors through ``model.predict``.
 
-    Loading never unpickles the file: the spaces come from the env, the policy class from
-    ``policy`` (an alias such as ``MlpPolicy``), and training-only schedules are replaced.
-    Weights are read by torch with ``weights_only=True``. A model whose ``data`` holds other
-    pickled entries (e.g. custom ``policy_kwargs``) is refused unless ``trust_pickle`` is set.
+    Loading never unpickles the file: the spaces are built from the shapes its JSON records,
+    the policy class comes from ``policy`` (an alias such as ``MlpPolicy``), and
+    training-only schedules are replaced. Weights are read by torch with
+    ``weights_only=True``. A model whose ``data`` holds other pickled entries (e.g. custom
+    ``policy_kwargs``) is refused unless ``trust_pickle`` is set. A corrupt or incompatible
+    file fails here, when the agent is built; a model of another task's observations stops
+    the run at its first episode (``IncompatibleAgent``).
     """
 
     observation = "state"
@@ -99,16 +104,39 @@ class SB3Agent:
                              f"{', '.join(self.algo_cls.policy_aliases)}")
         self.checkpoint, self.policy, self.deterministic = Path(checkpoint), policy, deterministic
         self.trust_pickle = trust_pickle
-        self.model = None
+        custom = self._custom_objects()
+        try:
+            self.model = self.algo_cls.load(self.checkpoint, device="cpu", custom_objects=custom)
+        except Exception as exc:
+            raise ValueError(f"{self.checkpoint}: cannot be loaded as a {algo} {policy} model "
+                             f"({type(exc).__name__}: {exc})") from exc
 
-    def _custom_objects(self, task_info: dict[str, Any]) -> dict[str, Any]:
-        with zipfile.ZipFile(self.checkpoint) as z:
-            data = json.loads(z.read("data"))
+    def _custom_objects(self) -> dict[str, Any]:
+        from gymnasium import spaces
+
+        try:
+            with zipfile.ZipFile(self.checkpoint) as z:
+                data = json.loads(z.read("data"))
+            obs, act = (tuple(data[k]["_shape"] or ()) for k in ("observation_space",
+                                                                 "action_space"))
+        except (OSError, zipfile.BadZipFile, KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"{self.checkpoint}: not a stable-baselines3 model.zip "
+                             f"({type(exc).__name__}: {exc})") from exc
+        if len(obs) != 1 or act != (ACTION_DIM,):
+            raise ValueError(f"{self.checkpoint}: a model of observations {obs} and actions "
+                             f"{act}; the sb3 agent needs flat state vectors and actions "
+                             f"({ACTION_DIM},)")
+        policy = self.algo_cls.policy_aliases[self.policy]
+        made_by = (data.get("policy_class") or {}).get("__module__", policy.__module__)
+        if made_by != policy.__module__:
+            raise ValueError(f"{self.checkpoint}: its policy comes from {made_by}, not from "
+                             f"{policy.__module__} as {self.algo_cls.__name__}'s: set algo to "
+                             "the family the model was trained with")
         pickled = {k for k, v in data.items() if isinstance(v, dict) and ":serialized:" in v}
         custom: dict[str, Any] = {
-            "policy_class": self.algo_cls.policy_aliases[self.policy],
-            "observation_space": task_info["observation_space"],
-            "action_space": task_info["action_space"],
+            "policy_class": policy,
+            "observation_space": spaces.Box(-np.inf, np.inf, obs, np.float32),
+            "action_space": spaces.Box(-1.0, 1.0, act, np.float32),
         }
         custom.update({k: v for k, v in SB3_TRAINING_ONLY.items() if k in pickled})
         left = sorted(pickled - set(custom))
@@ -119,9 +147,11 @@ class SB3Agent:
         return custom
 
     def reset(self, instruction: str, task_info: dict[str, Any]) -> None:
-        if self.model is None:
-            self.model = self.algo_cls.load(self.checkpoint, device="cpu",
-                                            custom_objects=self._custom_objects(task_info))
+        want, got = self.model.observation_space.shape, task_info["observation_space"].shape
+        if got != want:
+            raise IncompatibleAgent(f"{self.checkpoint} observes vectors of shape {want}, "
+                                    f"task {task_info.get('task')} gives {got} (a model of "
+                                    "another task?)")
 
     def act(self, obs: Any) -> np.ndarray:
         action, _ = self.model.predict(obs, deterministic=self.deterministic)

@@ -22,7 +22,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from flowvla_bench.harness.agent import Agent, check_chunk
+from flowvla_bench.harness.agent import Agent, IncompatibleAgent, check_chunk
 
 logger = logging.getLogger(__name__)
 NOOP_WAIT_STEPS = 10
@@ -122,7 +122,8 @@ def _agent_error(what: str, exc: BaseException) -> str:
 
 
 def run_episode(env: gym.Env, agent: Agent, suite, job: EpisodeJob) -> Outcome:
-    """Run one episode under the protocol; agent errors end it with a reason, never raise."""
+    """Run one episode under the protocol; agent errors end it with a reason, and only an
+    ``IncompatibleAgent`` raises."""
     start = time.perf_counter()
     base = env.unwrapped
     observe = env if hasattr(env, "observe_next") else None
@@ -155,6 +156,8 @@ def run_episode(env: gym.Env, agent: Agent, suite, job: EpisodeJob) -> Outcome:
                      "observation_space": env.observation_space, "env": base}
         try:
             agent.reset(instruction, task_info)
+        except IncompatibleAgent:
+            raise
         except Exception as exc:  # an agent's bug fails its episode, not the run
             out.failure_reason = _agent_error("reset()", exc)
             return out
@@ -187,6 +190,8 @@ def run_episode(env: gym.Env, agent: Agent, suite, job: EpisodeJob) -> Outcome:
             out.failure_reason = info.get("failure_reason") or (
                 "not successful at the final step" if final_success
                 else f"step limit {job.max_steps} reached")
+    except IncompatibleAgent:
+        raise
     except Exception as exc:  # the env itself failed: record it, rebuild the env
         logger.error("env failed in %s:\n%s", job, traceback.format_exc())
         out.failure_reason = f"env raised {type(exc).__name__}: {exc}"

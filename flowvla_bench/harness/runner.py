@@ -22,7 +22,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from flowvla_bench.harness.agent import AgentSpec, checkpoint_provenance
+from flowvla_bench.harness.agent import AgentSpec, IncompatibleAgent, checkpoint_provenance
 from flowvla_bench.harness.episode import EpisodeJob, Outcome
 from flowvla_bench.harness.results import (
     EPISODE_FIELDS,
@@ -121,7 +121,7 @@ def make_record(static: dict[str, Any], job: EpisodeJob, outcome: Outcome) -> di
 class EpisodeWorker:
     """An agent and the env of the current task: what a worker process or a Ray actor
     holds. ``run`` never raises for an agent's fault; a ``WorkerFatal`` means the env
-    cannot be made at all (a configuration error)."""
+    cannot be made at all, or the agent cannot act in it (a configuration error)."""
 
     def __init__(self, spec: AgentSpec, threads: int):
         for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
@@ -149,7 +149,10 @@ class EpisodeWorker:
                 raise WorkerFatal(f"cannot make the env for {key}: "
                                   f"{type(exc).__name__}: {exc}") from exc
             self.env_key = key
-        outcome = run_episode(self.env, self.agent, suite, job)
+        try:
+            outcome = run_episode(self.env, self.agent, suite, job)
+        except IncompatibleAgent as exc:
+            raise WorkerFatal(f"agent {self.spec.name}: {exc}") from exc
         if outcome.env_broken:
             self.close()
         return outcome
