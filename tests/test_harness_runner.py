@@ -81,6 +81,27 @@ class WristOnlyAgent:
         return np.zeros((5, 7))
 
 
+class ForkserverKillerAgent:
+    """Kills the forkserver its worker was forked from, once (then ``marker`` exists), and
+    goes on with its episode."""
+
+    observation = "none"
+
+    def __init__(self, checkpoint=None, marker=""):
+        self.marker = marker
+
+    def reset(self, instruction, task_info):
+        if not os.path.exists(self.marker):
+            Path(self.marker).touch()
+            launcher = os.getppid()
+            assert b"forkserver" in Path(f"/proc/{launcher}/cmdline").read_bytes()
+            os.kill(launcher, signal.SIGKILL)
+            time.sleep(3)  # the parent notices while the episode goes on
+
+    def act(self, obs):
+        return np.zeros((1, 7))
+
+
 def write_spec(path: Path, cls: str, **settings) -> Path:
     lines = [f'class = "{cls}"', "[settings]"]
     lines += [f"{k} = {json.dumps(v)}" for k, v in settings.items()]
@@ -271,3 +292,16 @@ def test_an_output_path_that_cannot_be_written_is_one_error_line(tmp_path, capsy
         assert exit_.value.code == 1 and err.startswith(f"error: {why}"), err
         assert err.count("\n") == 1, f"one line, no traceback: {err}"
     assert not list(folder.iterdir()) and file.read_text() == "kept\n", "nothing touched"
+
+
+def test_a_killed_forkserver_records_no_episode_and_a_rerun_runs_it(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(HERE))
+    spec = write_spec(tmp_path / "killer.toml", f"{MODULE}:ForkserverKillerAgent",
+                      marker=str(tmp_path / "killed"))
+    out = tmp_path / "records.jsonl"
+    with pytest.raises(ChildProcessError, match="forkserver.* died; the episodes in flight "
+                                                "are not recorded: rerun the same command"):
+        run(config(str(spec), out, trials=1, max_steps=3))
+    assert not out.exists() or not read_records(out).records, "no record, failed or not"
+    (record,) = run(config(str(spec), out, trials=1, max_steps=3))
+    assert record["failure_reason"] == "step limit 3 reached", record

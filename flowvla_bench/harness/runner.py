@@ -4,9 +4,10 @@ Each worker is a spawned process with its own agent, env and GL context; it runs
 episode at a time and sends the outcome back. The parent alone writes records, so a
 record exists only for a finished episode. A worker that dies (segfault, ``os._exit``,
 OOM kill) is restarted and its episode retried once; a second death is recorded as a
-failed episode with the reason. Rerunning the same command skips every episode that
-already has a record (same agent, checkpoint hash, settings hash, training seed, suite,
-task, variant, trial, episode seed and step limit).
+failed episode with the reason. If the forkserver that starts the workers dies, the run
+stops and records nothing for the episodes in flight. Rerunning the same command skips
+every episode that already has a record (same agent, checkpoint hash, settings hash,
+training seed, suite, task, variant, trial, episode seed and step limit).
 """
 
 from __future__ import annotations
@@ -281,8 +282,14 @@ def run_jobs(cfg: RunConfig, jobs: list[EpisodeJob], sink: RecordSink) -> None:
                         message = w.conn.recv()
                     except (EOFError, OSError):
                         dead = True
-                if message is None and not dead and w.process.is_alive():
-                    continue
+                if message is None and not dead:
+                    if w.process.is_alive() or w.conn.poll(1):
+                        continue  # running, or its last message (or its EOF) is on its way
+                    # reported dead, yet its pipe is open: the forkserver that reports on it
+                    # died, and the worker runs on unwatched
+                    raise ChildProcessError(
+                        "the worker launcher (multiprocessing's forkserver) died; the episodes "
+                        "in flight are not recorded: rerun the same command to run them")
                 if message is None:  # the process died (or is exiting: its pipe is closed)
                     w.process.join(timeout=10)
                     if w.process.is_alive():
