@@ -33,7 +33,8 @@ def train_case(config: str, stage: int, threads: int, precision: str, steps: int
                vq: str, fast: str) -> dict:
     from _common import peak_rss_mb
 
-    from flowvla_bench.models.flowvla.train import TrainArgs, read_log, train
+    from flowvla_bench.models.flowvla.train import TrainArgs, train
+    from flowvla_bench.models.trainer import read_log
 
     with tempfile.TemporaryDirectory() as out:
         start, cpu0 = time.perf_counter(), time.process_time()

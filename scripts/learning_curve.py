@@ -27,7 +27,7 @@ from flowvla_bench.harness.agent import load_spec
 from flowvla_bench.harness.runner import RunConfig, run
 from flowvla_bench.harness.sweeps import command_line
 from flowvla_bench.harness.tables import wilson_interval
-from flowvla_bench.models.baselines.train import read_log
+from flowvla_bench.models.trainer import read_log
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402

@@ -20,12 +20,14 @@ from flowvla_bench.cli import main
 from flowvla_bench.data.layout import demo_files
 from flowvla_bench.envs.shaped_reward import RewardWeights, ShapedReward
 from flowvla_bench.harness.agent import checkpoint_hash, load_spec
+from flowvla_bench.models import trainer
 from flowvla_bench.models.baselines import dataset as D
 from flowvla_bench.models.baselines import train as T
 from flowvla_bench.models.baselines.checkpoint import CheckpointError, load_checkpoint
 from flowvla_bench.models.baselines.config import BaselineConfig
 from flowvla_bench.models.baselines.encoders import ResNet18, SpatialSoftmax
 from flowvla_bench.models.baselines.policy import BaselinePolicy
+from flowvla_bench.models.trainer import read_log
 
 INSTRUCTIONS = ["push the red square right", "push the blue square down"]
 K, STRIDE, SIZE = 5, 10, 32
@@ -103,7 +105,8 @@ def test_tiny_training_lowers_the_loss(agent, language, pool, suite, tmp_path):
     args = tiny(agent, suite, tmp_path / "run", language=language, pool=pool)
     cfg = T.make_config(args)
     samples = T.training_samples(cfg, demo_files(suite))
-    norms = (D.Normaliser.fit(samples.actions), D.Normaliser.fit(samples.proprio))
+    norms = (D.Normaliser.fit(samples.actions, cfg.normalise),
+             D.Normaliser.fit(samples.proprio, cfg.normalise))
     before = T.evaluation_loss(T.initial_network(cfg, samples.instructions, 0), samples, norms)
     net, data, meta = load_checkpoint(T.train(args))
     after = T.evaluation_loss(net, samples, (D.Normaliser.from_dict(meta["action_stats"]),
@@ -112,31 +115,31 @@ def test_tiny_training_lowers_the_loss(agent, language, pool, suite, tmp_path):
     # the noise-prediction loss has a floor well above zero, so diffusion falls less
     ratio = 0.7 if agent == "bc" else 0.8
     assert after < ratio * before, f"{agent}: loss {before:.4f} -> {after:.4f} after 60 steps"
-    rows = T.read_log(tmp_path / "run")
+    rows = read_log(tmp_path / "run")
     assert [r["step"] for r in rows] == list(range(1, 61))
 
 
 def test_killed_run_resumes_to_the_same_weights(suite, tmp_path, monkeypatch):
     straight = load_checkpoint(T.train(tiny("bc", suite, tmp_path / "a", steps=30,
                                             language="learned")))[0]
-    real = T._generator
+    real = trainer.step_generator
 
     def dies_at_step_15(seed, step):
         if step == 15:
             raise KeyboardInterrupt("killed")
         return real(seed, step)
 
-    monkeypatch.setattr(T, "_generator", dies_at_step_15)
+    monkeypatch.setattr(trainer, "step_generator", dies_at_step_15)
     with pytest.raises(KeyboardInterrupt):
         T.train(tiny("bc", suite, tmp_path / "b", steps=30, language="learned"))
     assert json.loads((tmp_path / "b/last/config.json").read_text())["step"] == 10
-    monkeypatch.setattr(T, "_generator", real)
+    monkeypatch.setattr(trainer, "step_generator", real)
     resumed = load_checkpoint(T.train(tiny("bc", suite, tmp_path / "b", steps=30,
                                            language="learned")))[0]
     for (name, a), (_, b) in zip(straight.state_dict().items(), resumed.state_dict().items(),
                                  strict=True):
         torch.testing.assert_close(a, b, msg=f"{name} differs after resume")
-    assert [r["step"] for r in T.read_log(tmp_path / "b")] == list(range(1, 31))
+    assert [r["step"] for r in read_log(tmp_path / "b")] == list(range(1, 31))
 
 
 def test_resume_with_another_architecture_is_refused(suite, tmp_path):
@@ -191,6 +194,17 @@ def test_rot6d_proprio_is_continuous_where_the_axis_angle_wraps():
     np.testing.assert_array_equal(D.proprio_features(raw, "axis_angle"), raw)
     with pytest.raises(ValueError, match="valid: rot6d, axis_angle"):
         D.proprio_features(raw, "quat")
+
+
+def test_minmax_scaling_keeps_the_rare_large_commands_that_quantiles_clip():
+    roll = np.r_[np.full(98, 0.01), -0.35, 0.2][:, None]  # the start's turn: 1 step in 100
+    for rule, kept in (("minmax", True), ("quantile", False)):
+        norm = D.Normaliser.fit(roll, rule)
+        back = norm.denormalise(norm.normalise(roll))
+        assert np.allclose(back, roll) == kept, rule
+    assert D.Normaliser.from_dict({"q01": [0.0], "q99": [2.0]}).high == 2.0, "older stats"
+    with pytest.raises(ValueError, match="unknown normalise rule 'zscore'; valid: minmax"):
+        D.Normaliser.fit(roll, "zscore")
 
 
 def test_samples_near_gripper_changes_are_drawn_more_often():

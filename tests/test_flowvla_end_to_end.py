@@ -13,7 +13,7 @@ import sys
 import pytest
 
 from flowvla_bench.harness.results import read_records
-from flowvla_bench.models.flowvla.train import read_log
+from flowvla_bench.models.trainer import read_log
 
 SUITE, TASK = "libero_spatial", "3"
 

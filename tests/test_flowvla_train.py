@@ -17,7 +17,8 @@ import torch
 
 from flowvla_bench.models.fast import FASTTokenizer
 from flowvla_bench.models.flowvla.model import CheckpointError, load_checkpoint
-from flowvla_bench.models.flowvla.train import TrainArgs, read_log, train
+from flowvla_bench.models.flowvla.train import TrainArgs, train
+from flowvla_bench.models.trainer import read_log
 from flowvla_bench.models.vq import VQTokenizer, get_config
 
 INSTRUCTIONS = ["push the red square right", "push the blue square down"]

@@ -23,7 +23,7 @@ from flowvla_bench.harness.sweeps import (
     train_stage,
     trained_step,
 )
-from flowvla_bench.models.flowvla.train import read_log
+from flowvla_bench.models.trainer import read_log
 
 REPO = Path(__file__).resolve().parents[1]
 SUITE = "libero_spatial"

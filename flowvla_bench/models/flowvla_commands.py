@@ -36,7 +36,8 @@ def _success_hook(args):
 
 
 def cmd_train(args) -> None:
-    from flowvla_bench.models.flowvla.train import TrainArgs, read_log, train
+    from flowvla_bench.models.flowvla.train import TrainArgs, train
+    from flowvla_bench.models.trainer import read_log
 
     run_dir = Path("runs/flowvla") / args.suite / args.mode
     out = Path(args.out) if args.out else run_dir / f"stage{args.stage}"

@@ -43,7 +43,8 @@ def parse_overrides(pairs: list[str]) -> dict[str, object]:
 
 
 def cmd_train_baseline(args) -> None:
-    from flowvla_bench.models.baselines.train import BaselineTrainArgs, read_log, train
+    from flowvla_bench.models.baselines.train import BaselineTrainArgs, train
+    from flowvla_bench.models.trainer import read_log
 
     out = Path(args.out) if args.out else (
         Path("runs/baselines") / args.agent / args.suite / args.config / f"seed{args.seed}")

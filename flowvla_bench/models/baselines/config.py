@@ -20,10 +20,12 @@ PROPRIO_DIMS = {"rot6d": 11, "axis_angle": 8}  # with eef position (3) and finge
 PROPRIO_REPS = tuple(PROPRIO_DIMS)
 # values that checkpoints written before a field existed were trained with
 LEGACY = {"proprio_rep": "axis_angle", "ema_decay": 0.0, "gripper_boost": 0.0,
-          "pad_chunks": False, "epochs": 0.0, "pool": "avg"}
+          "pad_chunks": False, "epochs": 0.0, "pool": "avg", "normalise": "quantile"}
 CONDITIONING = ("film", "concat")
 NORMS = ("group", "batch")
 POOLS = ("avg", "spatial-softmax")  # of the last ResNet stage (encoders.py)
+# actions and proprio to [-1, 1] by their range, or by their 1st/99th quantiles (dataset.py)
+NORMALISE = ("minmax", "quantile")
 LANGUAGE_DIM = 384  # all-MiniLM-L6-v2's embedding size (the learned table uses it too)
 
 
@@ -33,10 +35,11 @@ class BaselineConfig:
     # --- observation
     image_size: int = 64  # the 128x128 camera images are resized (area) to this
     wrist: bool = False  # also encode the eye-in-hand view (its own ResNet)
-    proprio: bool = True  # eef pos, orientation and finger qpos, quantile-normalised
+    proprio: bool = True  # eef pos, orientation and finger qpos, scaled by ``normalise``
     # rot6d: the first two columns of the eef rotation matrix (continuous, Zhou et al.
     # 2019); the env's axis-angle sits near pi and wraps by 2 pi within a demo
     proprio_rep: str = "rot6d"
+    normalise: str = "minmax"  # "quantile" clips the rare large commands (dataset.py)
     augment: bool = True  # random shift of up to image_size / 16 px (DrQ / Chi et al.)
     # --- encoder: torchvision's ResNet-18 layout; width 64 is torchvision's
     width: int = 64
@@ -80,7 +83,8 @@ class BaselineConfig:
 
     def __post_init__(self) -> None:
         checks = (("kind", KINDS), ("language", LANGUAGES), ("conditioning", CONDITIONING),
-                  ("norm", NORMS), ("proprio_rep", PROPRIO_REPS), ("pool", POOLS))
+                  ("norm", NORMS), ("proprio_rep", PROPRIO_REPS), ("pool", POOLS),
+                  ("normalise", NORMALISE))
         for name, valid in checks:
             if getattr(self, name) not in valid:
                 raise ValueError(f"unknown {name} {getattr(self, name)!r}; valid: "

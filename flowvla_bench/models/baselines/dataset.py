@@ -13,9 +13,13 @@ The proprio goes in as ``proprio_features``: with ``rot6d`` the axis-angle becom
 two columns of the rotation matrix, which are continuous where the axis-angle wraps.
 A sample's draw weight is raised near changes of the gripper command (``draw_weights``).
 
-Actions and proprio are normalised per dimension by their 1st and 99th quantiles over the
-training samples to [-1, 1] (FAST's rule; ``Normaliser``), and the statistics travel with
-the checkpoint. Demo selection (``data_fraction``, ``holdout_every``) is FlowVLA's.
+Actions and proprio are scaled per dimension to [-1, 1] over the training samples
+(``Normaliser``): by their range (``normalise = "minmax"``, as Diffusion Policy and LeRobot
+do), or by their 1st and 99th quantiles, clipping the rest (``"quantile"``, FAST's rule).
+Clipping loses the rare large commands: on LiberoSpatial a third of the expert's roll
+commands in an episode's first 8 steps (its initial turn to point down) lie beyond the
+quantiles, so a quantile-trained policy turns 5x too slowly there. The statistics travel
+with the checkpoint. Demo selection (``data_fraction``, ``holdout_every``) is FlowVLA's.
 """
 
 from __future__ import annotations
@@ -68,17 +72,26 @@ def resize(images: np.ndarray, size: int) -> np.ndarray:
                      for im in images])
 
 
+# the quantile each rule scales from (and 1 - it to): 0 is the range
+NORMALISE_QUANTILES = {"minmax": 0.0, "quantile": 0.01}
+
+
 @dataclass
 class Normaliser:
-    """Per-dimension quantile scaling to [-1, 1] (constant dimensions map to 0)."""
+    """Per-dimension scaling of [low, high] to [-1, 1], clipping beyond (constant dimensions
+    map to 0)."""
 
     low: np.ndarray
     high: np.ndarray
 
     @staticmethod
-    def fit(values: np.ndarray) -> Normaliser:
+    def fit(values: np.ndarray, rule: str = "quantile") -> Normaliser:
+        if rule not in NORMALISE_QUANTILES:
+            raise ValueError(f"unknown normalise rule {rule!r}; valid: "
+                             f"{', '.join(NORMALISE_QUANTILES)}")
+        q = NORMALISE_QUANTILES[rule]
         flat = values.reshape(-1, values.shape[-1])
-        return Normaliser(np.quantile(flat, 0.01, axis=0), np.quantile(flat, 0.99, axis=0))
+        return Normaliser(np.quantile(flat, q, axis=0), np.quantile(flat, 1.0 - q, axis=0))
 
     def _span(self) -> np.ndarray:
         span = self.high - self.low
@@ -91,11 +104,12 @@ class Normaliser:
         return (np.asarray(x) + 1.0) / 2.0 * self._span() + self.low
 
     def to_dict(self) -> dict[str, list[float]]:
-        return {"q01": self.low.tolist(), "q99": self.high.tolist()}
+        return {"low": self.low.tolist(), "high": self.high.tolist()}
 
     @staticmethod
     def from_dict(d: dict[str, list[float]]) -> Normaliser:
-        return Normaliser(np.asarray(d["q01"], np.float64), np.asarray(d["q99"], np.float64))
+        low, high = (d["low"], d["high"]) if "low" in d else (d["q01"], d["q99"])  # older
+        return Normaliser(np.asarray(low, np.float64), np.asarray(high, np.float64))
 
 
 @dataclass

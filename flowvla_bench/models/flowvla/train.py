@@ -1,30 +1,20 @@
-"""FlowVLA training, stage 1 (world model) and stage 2 (policy), with HF Accelerate.
-
-Runs unchanged as ``python -m``/CLI on one CPU or under ``accelerate launch`` on many GPUs:
-every process draws the same seeded batch indices per step and takes its own slice, so a
-resumed run continues exactly. Each step appends one JSON line to ``<out>/log.jsonl``
-(loss, loss per token kind, lr, tokens/s); ``<out>/last`` is the resumable checkpoint,
-``<out>/step_<N>`` (N zero-padded to 6 digits) the ``--eval-every`` ones.
+"""FlowVLA training, stage 1 (world model) and stage 2 (policy): the tokenised sequences and
+the model as a ``TrainingJob`` for the shared loop (``models/trainer.py``: HF Accelerate on
+one CPU or many GPUs, exact resume from ``<out>/last``). Each step's ``log.jsonl`` line adds
+the loss per token kind and tokens/s; ``<out>/step_<N>`` (N zero-padded to 6 digits) are the
+``--eval-every`` checkpoints, each handed to the evaluation hook.
 """
 
 from __future__ import annotations
 
-import json
 import logging
-import shutil
-import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
-from accelerate import Accelerator
 from accelerate.utils import set_seed
-from safetensors.torch import load_file, save_file
-from tqdm import tqdm
-from transformers import get_cosine_with_min_lr_schedule_with_warmup
 
 from flowvla_bench.data.layout import dataset_suites, demo_files, render_settings
 from flowvla_bench.harness.agent import checkpoint_hash
@@ -39,6 +29,7 @@ from flowvla_bench.models.flowvla.model import (
     sequence_loss,
 )
 from flowvla_bench.models.flowvla.vocab import Vocabulary, fit_text_tokenizer
+from flowvla_bench.models.trainer import TrainingJob, fit, torch_threads
 from flowvla_bench.provenance import provenance
 
 logger = logging.getLogger(__name__)
@@ -108,63 +99,10 @@ def _init_model(args: TrainArgs, cfg: FlowVLAConfig, vocab: Vocabulary):
                    "init_mode": ck_cfg.mode}
 
 
-def _save_optimizer(path: Path, opt: torch.optim.Optimizer, sched, step: int,
-                    rng_state: list[int]) -> None:
-    state = opt.state_dict()
-    tensors = {f"{i}.{k}": v.contiguous() for i, s in state["state"].items()
-               for k, v in s.items() if torch.is_tensor(v)}
-    save_file(tensors, str(path / OPTIM))
-    (path / TRAINER).write_text(json.dumps({"step": step, "param_groups": state["param_groups"],
-                                            "scheduler": sched.state_dict(),
-                                            "torch_rng": rng_state}))
-
-
-def _load_optimizer(path: Path, opt: torch.optim.Optimizer, sched) -> int:
-    trainer = json.loads((path / TRAINER).read_text())
-    flat = load_file(str(path / OPTIM))
-    state: dict[int, dict[str, torch.Tensor]] = {}
-    for key, v in flat.items():
-        i, name = key.split(".", 1)
-        state.setdefault(int(i), {})[name] = v
-    opt.load_state_dict({"state": state, "param_groups": trainer["param_groups"]})
-    sched.load_state_dict(trainer["scheduler"])
-    torch.manual_seed(trainer["torch_rng"][0])
-    return int(trainer["step"])
-
-
-def _checkpoint(dest: Path, write: Callable[[Path], None]) -> None:
-    """Write into ``dest.tmp`` and swap it in, so a kill never leaves half a checkpoint."""
-    tmp = dest.with_name(dest.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    write(tmp)
-    old = dest.with_name(dest.name + ".old")
-    if dest.exists():
-        dest.rename(old)
-    tmp.rename(dest)
-    shutil.rmtree(old, ignore_errors=True)
-
-
-def optimizer_and_schedule(model: torch.nn.Module, cfg, no_decay: tuple[str, ...] = ()):
-    """AdamW (weight decay on matrices only, never on the ``no_decay`` parameters) with
-    linear warm-up and cosine decay to ``lr * min_lr_ratio``; ``cfg`` has those fields."""
-    named = list(model.named_parameters())
-    decay = [p for n, p in named if p.ndim >= 2 and n not in no_decay]
-    rest = [p for n, p in named if p.ndim < 2 or n in no_decay]
-    opt = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay},
-                             {"params": rest, "weight_decay": 0.0}],
-                            lr=cfg.lr, betas=cfg.betas)
-    sched = get_cosine_with_min_lr_schedule_with_warmup(
-        opt, cfg.warmup_steps, cfg.steps, min_lr_rate=cfg.min_lr_ratio)
-    return opt, sched
-
-
 def train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None = None) -> Path:
     """Train one stage; returns the final checkpoint directory (``<out>/last``)."""
-    threads = torch.get_num_threads()
-    try:
+    with torch_threads(args.threads):
         return _train(args, eval_hook)
-    finally:
-        torch.set_num_threads(threads)
 
 
 def _train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None) -> Path:
@@ -174,11 +112,8 @@ def _train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None) -> Pa
     if args.stage not in STAGES:
         raise ValueError(f"--stage must be one of {STAGES}, got {args.stage}")
     cfg = _config(args)
-    if args.threads:  # on a shared 2-core box, 1 thread is far faster than 2 (see docs)
-        torch.set_num_threads(args.threads)
     if args.precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {args.precision!r}")
-    acc = Accelerator()
     set_seed(args.seed)
     vq, fast = VQTokenizer.load(args.vq), FASTTokenizer.load(args.fast)
     files = demo_files(args.data)
@@ -209,81 +144,27 @@ def _train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None) -> Pa
             "proprio_q01": prange[0].tolist(), "proprio_q99": prange[1].tolist(),
             "args": {k: str(v) for k, v in asdict(args).items()}, **provenance(), **init_meta}
 
-    opt, sched = optimizer_and_schedule(model, cfg)
-    out, last = Path(args.out), Path(args.out) / "last"
-    start = 0
-    if (last / TRAINER).is_file():
-        resumed, _, _, _ = load_checkpoint(last, vocab)
-        model.load_state_dict(resumed.state_dict())
-        start = _load_optimizer(last, opt, sched)
-        logger.info("resumed %s at step %d", last, start)
-    model, opt = acc.prepare(model, opt)
-    model.train()
-
-    def save(dest: Path, step: int, with_optimizer: bool) -> None:
-        def write(tmp: Path) -> None:
-            save_checkpoint(tmp, acc.unwrap_model(model), cfg, vocab, args.stage, step, meta)
-            if with_optimizer:
-                _save_optimizer(tmp, opt, sched, step, [args.seed + step])
-        _checkpoint(dest, write)
-
-    log_file = out / "log.jsonl"
-    if acc.is_main_process:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "run.json").write_text(json.dumps(meta, indent=2))
-        if start == 0:
-            log_file.unlink(missing_ok=True)
-        elif log_file.is_file():  # drop rows logged after the checkpoint we resume from
-            rows = [r for r in read_log(out) if r["step"] <= start]
-            log_file.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    world, rank = acc.num_processes, acc.process_index
-    bar = tqdm(range(start, cfg.steps), initial=start, total=cfg.steps,
-               desc=f"stage {args.stage} {cfg.mode}", disable=not acc.is_main_process)
-    for step in bar:
-        t0 = time.perf_counter()
-        rng = np.random.default_rng([args.seed, step])
-        idx = rng.integers(0, len(samples), cfg.batch_size * world)[rank::world]
-        batch = {k: v.to(acc.device) for k, v in
-                 D.collate([samples[i] for i in idx], vocab.pad).items()}
-        with torch.autocast(acc.device.type, dtype=PRECISIONS[args.precision],
+    def loss(net, batch, _generator):
+        with torch.autocast(batch["ids"].device.type, dtype=PRECISIONS[args.precision],
                             enabled=args.precision != "fp32"):
-            logits = model(input_ids=batch["ids"],
-                           attention_mask=batch["attention_mask"]).logits.float()
-        loss, per_kind = sequence_loss(logits, batch["ids"], batch["weights"], batch["kinds"])
-        opt.zero_grad(set_to_none=True)
-        acc.backward(loss)
-        grad_norm = float(acc.clip_grad_norm_(model.parameters(), cfg.grad_clip))
-        opt.step()
-        sched.step()
-        dt = time.perf_counter() - t0
-        row = {"kind": "train", "step": step + 1, "loss": loss.item(), "lr": sched.get_last_lr()[0],
-               "grad_norm": grad_norm, "tokens": int(batch["attention_mask"].sum()) * world,
-               "seconds": dt, **{f"loss_{k}": s / n for k, (s, n) in per_kind.items()}}
-        row["tokens_per_s"] = row["tokens"] / dt
-        if acc.is_main_process:
-            with open(log_file, "a") as f:
-                f.write(json.dumps(row) + "\n")
-            bar.set_postfix({k[5:]: f"{v:.3f}" for k, v in row.items()
-                             if k.startswith("loss_")})
-            done = step + 1
-            if val_samples and (done % args.val_every == 0 or done == cfg.steps):
-                with open(log_file, "a") as f:
-                    f.write(json.dumps({"kind": "val", "step": done,
-                                        **validation_loss(model, val_samples, cfg, vocab,
-                                                          acc.device)}) + "\n")
-            # step_N (and its evaluation) before last: a kill between the two resumes from
-            # an earlier last and writes step_N again, never skips it
-            if args.eval_every and done % args.eval_every == 0:
-                ckpt = out / f"step_{done:06d}"
-                save(ckpt, done, with_optimizer=False)
-                if eval_hook is not None:
-                    result = {"kind": "eval", "step": done, **eval_hook(ckpt, done)}
-                    with open(log_file, "a") as f:
-                        f.write(json.dumps(result) + "\n")
-            if done % args.save_every == 0 or done == cfg.steps:
-                save(last, done, with_optimizer=True)
-        acc.wait_for_everyone()
-    return last
+            logits = net(input_ids=batch["ids"],
+                         attention_mask=batch["attention_mask"]).logits.float()
+        value, per_kind = sequence_loss(logits, batch["ids"], batch["weights"], batch["kinds"])
+        return value, {"tokens": int(batch["attention_mask"].sum()),
+                       **{f"loss_{k}": s / n for k, (s, n) in per_kind.items()}}
+
+    return fit(TrainingJob(
+        model=model, optim=cfg, n_samples=len(samples),
+        batch=lambda idx: D.collate([samples[i] for i in idx], vocab.pad), loss=loss,
+        save=lambda dest, net, step: save_checkpoint(dest, net, cfg, vocab, args.stage, step,
+                                                     meta),
+        load=lambda last: load_checkpoint(last, vocab)[0].state_dict(),
+        out=Path(args.out), seed=args.seed, meta=meta, desc=f"stage {args.stage} {cfg.mode}",
+        validate=None if not val_samples else (
+            lambda net: validation_loss(net, val_samples, cfg, vocab,
+                                        next(net.parameters()).device)),
+        save_every=args.save_every, keep_every=args.eval_every, val_every=args.val_every,
+        eval_hook=eval_hook))
 
 
 @torch.no_grad()
@@ -306,10 +187,3 @@ def validation_loss(model, samples, cfg: FlowVLAConfig, vocab: Vocabulary,
     model.train()
     return {"loss": weighted / max(count, 1),
             **{f"loss_{k}": s / c for k, (s, c) in totals.items()}}
-
-
-def read_log(out: str | Path) -> list[dict[str, Any]]:
-    path = Path(out) / "log.jsonl"
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-
-
