@@ -34,7 +34,6 @@ from flowvla_bench.provenance import provenance
 
 logger = logging.getLogger(__name__)
 BACKBONE = ("d_model", "n_layers", "n_heads", "d_ff", "max_positions", "rope_theta")
-OPTIM, TRAINER = "optimizer.safetensors", "trainer.json"
 # bf16: the training forward autocasts matmuls to bfloat16, which this CPU runs on its AMX
 # units (see benchmarks/train_throughput.py); weights, optimiser, loss and validation stay
 # fp32. torch.autocast rather than Accelerate's mixed_precision, which is fixed per process.
