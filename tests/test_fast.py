@@ -38,8 +38,8 @@ def test_round_trip_error_is_within_the_dct_rounding_bound(tok):
     target = tok.denormalize(tok.normalize(x))
     # Rounding moves each ortho-DCT coefficient by <= 0.5/scale, so the L2 error of one
     # dimension's T samples is <= sqrt(T) * 0.5/scale in normalised units.
-    bound = np.sqrt(T) * 0.5 / tok.stats.scale * (np.array(tok.stats.q99)
-                                                   - np.array(tok.stats.q01)) / 2
+    bound = np.sqrt(T) * 0.5 / tok.stats.scale * (np.array(tok.stats.high)
+                                                   - np.array(tok.stats.low)) / 2
     err = np.abs(rec - target)
     assert (err.max(axis=(0, 1)) <= bound + 1e-9).all(), f"max error {err.max((0, 1))} > {bound}"
     assert err.mean() < 0.02, f"mean abs error {err.mean():.4f} too large for smooth chunks"
@@ -58,10 +58,10 @@ def test_garbage_tokens_fall_back_and_are_counted_never_raised(tok):
     assert rec.shape == (5, T, D)
     assert np.isfinite(rec).all()
     assert fallbacks == len(garbage), f"expected {len(garbage)} fallbacks, got {fallbacks}"
-    q01, q99 = np.array(tok.stats.q01), np.array(tok.stats.q99)
-    assert (rec >= q01 - 1e-9).all() and (rec <= q99 + 1e-9).all()
+    low, high = np.array(tok.stats.low), np.array(tok.stats.high)
+    assert (rec >= low - 1e-9).all() and (rec <= high + 1e-9).all()
     # empty tokens -> all coefficients zero -> the middle of each dimension's range
-    np.testing.assert_allclose(rec[2], np.broadcast_to((q01 + q99) / 2, (T, D)), atol=1e-9)
+    np.testing.assert_allclose(rec[2], np.broadcast_to((low + high) / 2, (T, D)), atol=1e-9)
 
 
 def test_random_token_strings_never_raise(tok):
@@ -108,3 +108,38 @@ def test_action_chunks_pad_the_tail_with_the_last_action():
     c = action_chunks(a, chunk=4, stride=2)
     assert c.shape == (3, 4, 2)
     np.testing.assert_array_equal(c[-1], [[8, 9], [10, 11], [10, 11], [10, 11]])
+
+
+def test_minmax_keeps_the_rare_large_command_that_quantile_clips():
+    x = smooth_chunks(500, 7) * 0.1
+    x[:3, :2, 3] = 0.9  # an initial turn in 3 of 500 chunks: beyond the 99th quantile
+    errs = {}
+    for rule in ("quantile", "minmax"):
+        tok = FASTTokenizer.fit(x, vocab_size=300, normalise=rule)
+        assert tok.stats.normalise == rule
+        errs[rule] = np.abs(tok.decode(tok.encode(x[:3]))[0][:, :2, 3] - 0.9).max()
+    assert errs["quantile"] > 0.5, errs  # clipped to about 0.1
+    assert errs["minmax"] < 0.15, errs  # only DCT rounding is left
+
+
+def test_format_1_stats_load_as_quantile(tmp_path):
+    import json
+    tok = FASTTokenizer.fit(smooth_chunks(300, 9), vocab_size=300, normalise="quantile")
+    tok.save(tmp_path / "fast")
+    path = tmp_path / "fast" / "fast_stats.json"
+    raw = json.loads(path.read_text())
+    raw["q01"], raw["q99"] = raw.pop("low"), raw.pop("high")
+    del raw["normalise"]
+    raw["format_version"] = 1
+    path.write_text(json.dumps(raw))
+    back = FASTTokenizer.load(tmp_path / "fast")
+    assert back.stats == tok.stats and back.stats.normalise == "quantile"
+    raw["format_version"] = 7
+    path.write_text(json.dumps(raw))
+    with pytest.raises(ValueError, match="format_version 7"):
+        FASTTokenizer.load(tmp_path / "fast")
+
+
+def test_unknown_normalise_rule_is_named():
+    with pytest.raises(ValueError, match="minmax"):
+        FASTTokenizer.fit(smooth_chunks(50, 8), vocab_size=300, normalise="range")

@@ -1,9 +1,12 @@
-"""FAST action tokenizer (Pertsch et al., 2025): quantile norm -> DCT -> round -> BPE.
+"""FAST action tokenizer (Pertsch et al., 2025): scale to [-1, 1] -> DCT -> round -> BPE.
 
 Encoding one chunk of ``T`` steps by ``D`` action dimensions (DESIGN.md, "FAST"):
 
-1. normalise each dimension by its 1st and 99th quantiles (fit on the training chunks) to
-   [-1, 1] and clip;
+1. normalise each dimension to [-1, 1] and clip, from ``low``/``high`` fit on the training
+   chunks: their range (``normalise="minmax"``, the default) or their 1st and 99th
+   quantiles (``"quantile"``, FAST's and DESIGN.md's rule). On LiberoSpatial the quantiles
+   clip the expert's initial turn (roll up to -0.35 against a 1st quantile of -0.074); the
+   range keeps it, at fewer tokens per chunk (docs/tokenizers.md measures both);
 2. DCT-II over time for each dimension (``scipy.fft.dct``, ``norm="ortho"``);
 3. ``round(scale * coeff)`` with ``scale = 10``;
 4. flatten low frequencies first with the dimensions interleaved: the (T, D) coefficient
@@ -36,11 +39,13 @@ import numpy as np
 import scipy.fft
 from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
 
+from flowvla_bench.models.normalise import Normaliser
+
 log = logging.getLogger(__name__)
 
 TOKENIZER_FILE = "tokenizer.json"
 STATS_FILE = "fast_stats.json"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 1 named low/high q01/q99 and was always quantile-normalised
 
 
 @dataclass
@@ -50,11 +55,22 @@ class FASTStats:
     chunk: int
     dims: int
     scale: float
-    q01: list[float]
-    q99: list[float]
+    low: list[float]
+    high: list[float]
     min_coeff: int
     max_coeff: int
+    normalise: str = "quantile"
     format_version: int = FORMAT_VERSION
+
+    @classmethod
+    def from_json(cls, raw: dict) -> FASTStats:
+        if raw.get("format_version") == 1:
+            raw = dict(raw, format_version=FORMAT_VERSION)
+            raw["low"], raw["high"] = raw.pop("q01", None), raw.pop("q99", None)
+        if raw.get("format_version") != FORMAT_VERSION:
+            raise ValueError(f"format_version {raw.get('format_version')}, this code reads "
+                             f"1 and {FORMAT_VERSION}")
+        return cls(**raw)
 
 
 def action_chunks(actions: np.ndarray, chunk: int, stride: int = 1) -> np.ndarray:
@@ -99,11 +115,11 @@ class FASTTokenizer:
     def __init__(self, bpe: Tokenizer, stats: FASTStats):
         self.bpe = bpe
         self.stats = stats
-        self._q01 = np.asarray(stats.q01, dtype=np.float64)
-        self._q99 = np.asarray(stats.q99, dtype=np.float64)
-        if self._q01.shape != (stats.dims,) or self._q99.shape != (stats.dims,):
-            raise ValueError(f"stats q01/q99 must have {stats.dims} entries")
-        self._span = self._q99 - self._q01
+        self._low = np.asarray(stats.low, dtype=np.float64)
+        self._high = np.asarray(stats.high, dtype=np.float64)
+        if self._low.shape != (stats.dims,) or self._high.shape != (stats.dims,):
+            raise ValueError(f"stats low/high must have {stats.dims} entries")
+        self._span = self._high - self._low
         self._constant = self._span < 1e-8  # a dimension that never moves normalises to 0
 
     # -- properties the model reads -------------------------------------------------------
@@ -122,13 +138,13 @@ class FASTTokenizer:
     # -- the pipeline, step by step -------------------------------------------------------
     def normalize(self, chunks: np.ndarray) -> np.ndarray:
         span = np.where(self._constant, 1.0, self._span)
-        x = 2.0 * (chunks - self._q01) / span - 1.0
+        x = 2.0 * (chunks - self._low) / span - 1.0
         return np.where(self._constant, 0.0, np.clip(x, -1.0, 1.0))
 
     def denormalize(self, x: np.ndarray) -> np.ndarray:
         x = np.clip(x, -1.0, 1.0)
-        out = (x + 1.0) / 2.0 * self._span + self._q01
-        return np.where(self._constant, (self._q01 + self._q99) / 2.0, out)
+        out = (x + 1.0) / 2.0 * self._span + self._low
+        return np.where(self._constant, (self._low + self._high) / 2.0, out)
 
     def coefficients(self, chunks: np.ndarray) -> np.ndarray:
         """(N, T, D) raw actions -> (N, T*D) integer DCT coefficients, low frequency first."""
@@ -179,9 +195,9 @@ class FASTTokenizer:
 
     # -- fitting and files ----------------------------------------------------------------
     @classmethod
-    def fit(cls, chunks: np.ndarray, vocab_size: int = 1024, scale: float = 10.0
-            ) -> FASTTokenizer:
-        """Quantile stats and a BPE fit on raw (N, T, D) training chunks."""
+    def fit(cls, chunks: np.ndarray, vocab_size: int = 1024, scale: float = 10.0,
+            normalise: str = "minmax") -> FASTTokenizer:
+        """Normalisation stats and a BPE fit on raw (N, T, D) training chunks."""
         chunks = _check_chunks(chunks)
         if len(chunks) < 2:
             raise ValueError(f"need at least 2 action chunks to fit FAST, got {len(chunks)}")
@@ -191,10 +207,10 @@ class FASTTokenizer:
             raise ValueError(f"vocab_size must exceed the 256 byte symbols, got {vocab_size}")
         _, t, d = chunks.shape
         flat = chunks.reshape(-1, d)
-        q01, q99 = np.quantile(flat, 0.01, axis=0), np.quantile(flat, 0.99, axis=0)
+        bounds = Normaliser.fit(flat, normalise)
         # Provisional stats give the coefficients; their range fixes the character offset.
-        stats = FASTStats(chunk=t, dims=d, scale=float(scale), q01=q01.tolist(),
-                          q99=q99.tolist(), min_coeff=0, max_coeff=0)
+        stats = FASTStats(chunk=t, dims=d, scale=float(scale), low=bounds.low.tolist(),
+                          high=bounds.high.tolist(), min_coeff=0, max_coeff=0, normalise=normalise)
         coeffs = cls(_new_bpe(), stats).coefficients(chunks)
         stats.min_coeff, stats.max_coeff = int(coeffs.min()), int(coeffs.max())
         tok = cls(_new_bpe(), stats)
@@ -222,12 +238,8 @@ class FASTTokenizer:
             if not (path / name).is_file():
                 raise FileNotFoundError(f"{path}: missing {name} (a FAST tokenizer directory "
                                         f"holds {TOKENIZER_FILE} and {STATS_FILE})")
-        raw = json.loads((path / STATS_FILE).read_text())
-        if raw.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"{path / STATS_FILE}: format_version {raw.get('format_version')}"
-                             f", this code reads {FORMAT_VERSION}")
         try:
-            stats = FASTStats(**raw)
-        except TypeError as exc:
+            stats = FASTStats.from_json(json.loads((path / STATS_FILE).read_text()))
+        except (TypeError, ValueError) as exc:
             raise ValueError(f"{path / STATS_FILE}: bad stats ({exc})") from exc
         return cls(Tokenizer.from_file(str(path / TOKENIZER_FILE)), stats)

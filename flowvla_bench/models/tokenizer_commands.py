@@ -106,7 +106,8 @@ def cmd_fit_fast(args) -> None:
         raise ValueError(f"need train and held-out demos (holdout_every={args.holdout_every}); "
                          f"got {len(train)} and {len(held)}")
     train_c, held_c = np.concatenate(train), np.concatenate(held)
-    tok = FASTTokenizer.fit(train_c, vocab_size=args.vocab_size, scale=args.scale)
+    tok = FASTTokenizer.fit(train_c, vocab_size=args.vocab_size, scale=args.scale,
+                            normalise=args.normalise)
     tok.save(args.out)
     tok = FASTTokenizer.load(args.out)  # report on what was saved
     ids = tok.encode(held_c)
@@ -114,7 +115,7 @@ def cmd_fit_fast(args) -> None:
     n_tok = np.array([len(t) for t in ids])
     naive = args.chunk * tok.dims  # one token per dimension per step (per-dim binning)
     err = np.abs(rec - held_c)
-    # the part of the error that is quantile clipping (1st/99th), not DCT rounding
+    # the part of the error that is clipping to [low, high], not DCT rounding
     clipped = tok.denormalize(tok.normalize(held_c))
     clip_err = np.abs(clipped - held_c)
     report = {"train_chunks": len(train_c), "held_out_chunks": len(held_c),
@@ -124,18 +125,19 @@ def cmd_fit_fast(args) -> None:
               "compression_vs_binning": float(naive / n_tok.mean()), "fallbacks": fallbacks,
               "max_abs_err": err.max((0, 1)).tolist(), "mean_abs_err": err.mean((0, 1)).tolist(),
               "max_abs_err_clipping_only": clip_err.max((0, 1)).tolist(),
-              "q01": tok.stats.q01, "q99": tok.stats.q99}
+              "normalise": tok.stats.normalise, "low": tok.stats.low, "high": tok.stats.high}
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1))
     print(f"\nFAST on {len(train_c)} train / {len(held_c)} held-out chunks of {args.chunk} x "
-          f"{tok.dims} (stride {args.stride}), vocab {tok.vocab_size}, scale {args.scale}: "
+          f"{tok.dims} (stride {args.stride}), vocab {tok.vocab_size}, scale {args.scale}, "
+          f"normalise {tok.stats.normalise}: "
           f"{_provenance_line()}\n")
     print(f"mean tokens per chunk {n_tok.mean():.2f} (max {n_tok.max()}); naive per-dimension "
           f"binning {naive}: compression {naive / n_tok.mean():.2f}x; fallbacks {fallbacks}\n")
-    print("| dim | q01 | q99 | max abs err | mean abs err | max abs err from clipping |")
+    print("| dim | low | high | max abs err | mean abs err | max abs err from clipping |")
     print("|---|---|---|---|---|---|")
     for d in range(tok.dims):
-        print(f"| {d} | {tok.stats.q01[d]:.3f} | {tok.stats.q99[d]:.3f} | "
+        print(f"| {d} | {tok.stats.low[d]:.3f} | {tok.stats.high[d]:.3f} | "
               f"{report['max_abs_err'][d]:.4f} | {report['mean_abs_err'][d]:.4f} | "
               f"{report['max_abs_err_clipping_only'][d]:.4f} |")
     print(f"\nsaved: {args.out}")
@@ -179,6 +181,8 @@ def add_commands(sub) -> None:
     p.add_argument("--stride", type=int, default=1, help="steps between chunk starts")
     p.add_argument("--vocab-size", type=int, default=1024)
     p.add_argument("--scale", type=float, default=10.0)
+    p.add_argument("--normalise", choices=("minmax", "quantile"), default="minmax",
+                   help="action bounds: the range, or the 1st/99th quantiles (FAST's rule)")
     p.add_argument("--holdout-every", type=int, default=5)
     p.add_argument("--out", required=True)
     p.add_argument("--json")

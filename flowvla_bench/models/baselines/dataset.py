@@ -36,6 +36,7 @@ from tqdm import tqdm
 
 from flowvla_bench.data.layout import DatasetError, check_finite, demo_names, open_dataset, read
 from flowvla_bench.models.flowvla.dataset import PROPRIO_KEYS, data_hash
+from flowvla_bench.models.normalise import Normaliser
 
 __all__ = ["Samples", "Normaliser", "load_samples", "data_hash", "resize", "proprio_features",
            "draw_weights"]
@@ -70,46 +71,6 @@ def resize(images: np.ndarray, size: int) -> np.ndarray:
         return images
     return np.stack([cv2.resize(im, (size, size), interpolation=cv2.INTER_AREA)
                      for im in images])
-
-
-# the quantile each rule scales from (and 1 - it to): 0 is the range
-NORMALISE_QUANTILES = {"minmax": 0.0, "quantile": 0.01}
-
-
-@dataclass
-class Normaliser:
-    """Per-dimension scaling of [low, high] to [-1, 1], clipping beyond (constant dimensions
-    map to 0)."""
-
-    low: np.ndarray
-    high: np.ndarray
-
-    @staticmethod
-    def fit(values: np.ndarray, rule: str = "quantile") -> Normaliser:
-        if rule not in NORMALISE_QUANTILES:
-            raise ValueError(f"unknown normalise rule {rule!r}; valid: "
-                             f"{', '.join(NORMALISE_QUANTILES)}")
-        q = NORMALISE_QUANTILES[rule]
-        flat = values.reshape(-1, values.shape[-1])
-        return Normaliser(np.quantile(flat, q, axis=0), np.quantile(flat, 1.0 - q, axis=0))
-
-    def _span(self) -> np.ndarray:
-        span = self.high - self.low
-        return np.where(span > 1e-8, span, 1.0)
-
-    def normalise(self, x: np.ndarray) -> np.ndarray:
-        return np.clip(2.0 * (x - self.low) / self._span() - 1.0, -1.0, 1.0)
-
-    def denormalise(self, x: np.ndarray) -> np.ndarray:
-        return (np.asarray(x) + 1.0) / 2.0 * self._span() + self.low
-
-    def to_dict(self) -> dict[str, list[float]]:
-        return {"low": self.low.tolist(), "high": self.high.tolist()}
-
-    @staticmethod
-    def from_dict(d: dict[str, list[float]]) -> Normaliser:
-        low, high = (d["low"], d["high"]) if "low" in d else (d["q01"], d["q99"])  # older
-        return Normaliser(np.asarray(low, np.float64), np.asarray(high, np.float64))
 
 
 @dataclass
