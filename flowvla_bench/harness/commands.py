@@ -1,4 +1,4 @@
-"""CLI commands of the harness: ``run``, ``table``, ``agents`` and ``leaderboard``."""
+"""CLI commands of the harness: ``run``, ``serve``, ``table``, ``agents`` and ``leaderboard``."""
 
 from __future__ import annotations
 
@@ -45,6 +45,7 @@ def cmd_run(args) -> None:
 
     suite = get_suite(args.suite)
     spec = load_spec(args.agent, checkpoint=args.checkpoint, train_seed=args.train_seed)
+    spec = with_settings(spec, args.set)
     trial_states(args.trials, args.trial_stride,
                  getattr(suite, "init_states_per_task", INIT_STATES_PER_TASK), suite.name)
     if args.workers < 1:
@@ -62,6 +63,43 @@ def cmd_run(args) -> None:
     for by in (["agent", "suite"], ["agent", "suite", "task"]):
         cells, _ = success_table(records, by=by)
         print(to_markdown(cells, by) + "\n")
+
+
+def with_settings(spec, pairs: list[str] | None):
+    """``spec`` with ``--set KEY=VALUE`` applied to its ``[settings]``; a value is read as
+    TOML (``8000`` an int, ``true`` a bool, ``2.5`` a float), else kept as text."""
+    import dataclasses
+    import tomllib
+
+    settings = dict(spec.settings)
+    for pair in pairs or ():
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--set {pair!r}: expected KEY=VALUE, e.g. --set port=8000")
+        try:
+            settings[key.strip()] = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError:
+            settings[key.strip()] = value
+    return dataclasses.replace(spec, settings=settings)
+
+
+def cmd_serve(args) -> None:
+    from flowvla_bench.harness.agent import load_spec
+    from flowvla_bench.harness.remote_server import PolicyServer
+
+    spec = with_settings(load_spec(args.agent, checkpoint=args.checkpoint), args.set)
+    server = PolicyServer(spec, host=args.host, port=args.port, max_clients=args.max_clients,
+                          image_size=args.image_size, orientation=args.orientation)
+    client_host = "HOST" if args.host in ("0.0.0.0", "::", "") else args.host  # (every interface)
+    print(f"serving {spec.name} ({server.kind} observations) on ws://{args.host}:{server.port}"
+          f"; evaluate with: flowvla-bench run --agent remote --set host={client_host} "
+          f"--set port={server.port} --suite ...  (Ctrl-C stops)", flush=True)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.shutdown()
 
 
 def cmd_table(args) -> None:
@@ -151,8 +189,31 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="override the suite's step limit (tests only; recorded)")
     p.add_argument("--checkpoint", help="override the spec's checkpoint")
     p.add_argument("--train-seed", type=int, help="override the spec's training seed")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override one of the spec's [settings], e.g. --set port=8000 (repeatable)")
     p.add_argument("--command", help=argparse.SUPPRESS)  # recorded instead of argv (sweeps)
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("serve", help="serve an agent over openpi's websocket policy protocol "
+                                     "(clients: --agent remote, openpi_client)")
+    p.add_argument("--agent", required=True, help="agent name (agents/<name>.toml) or a spec path")
+    p.add_argument("--checkpoint", help="override the spec's checkpoint")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override one of the spec's [settings] (repeatable)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on (0.0.0.0: every interface; the protocol has no "
+                        "authentication, so only on a trusted network)")
+    p.add_argument("--port", type=int, default=8000, help="0: any free port")
+    p.add_argument("--max-clients", type=int, default=4,
+                   help="connections served at once, each with an agent of its own")
+    p.add_argument("--image-size", type=int,
+                   help="resize received images to this (default: the spec's [env] "
+                        "camera_size, else 128)")
+    p.add_argument("--orientation", default="upright",
+                   choices=("upright", "fliplr", "flipud", "rot180"),
+                   help="how clients turn their frames (undone here); openpi's LIBERO "
+                        "example sends fliplr")
+    p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser("table", help="success tables (95%% Wilson CI) from result records")
     p.add_argument("files", nargs="+", help="JSONL result files (globs allowed)")
