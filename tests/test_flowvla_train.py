@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 
+from flowvla_bench.data.layout import DatasetError
 from flowvla_bench.models.fast import FASTTokenizer
 from flowvla_bench.models.flowvla.model import CheckpointError, load_checkpoint
 from flowvla_bench.models.flowvla.train import TrainArgs, train
@@ -240,3 +241,21 @@ def test_data_stored_at_every_step_gives_the_same_keyframe_episodes(synthetic, t
         np.testing.assert_array_equal(a.wrist, b.wrist)
         np.testing.assert_array_equal(a.proprio, b.proprio)
         assert a.actions == b.actions
+
+    # phases = 2: keyframe grids from steps 0 and STRIDE / 2, the first the sparse episode
+    grids = D.load_episodes(dense, vq, fast, wrist=True, phases=2)
+    assert len(grids) == 2 * len(sparse)
+    for i, a in enumerate(sparse):
+        first, *shifted = grids[2 * i:2 * i + 2]
+        np.testing.assert_array_equal(first.frames, a.frames)
+        assert first.actions == a.actions
+        for g in shifted:
+            assert len(g.flows) == 0
+            # the dense copy repeats keyframe j's image over steps jk..jk+k-1
+            np.testing.assert_array_equal(g.frames, a.frames[:len(g.frames)])
+            assert len(g.proprio) == len(g.frames)
+            assert g.actions != a.actions[:len(g.actions)]  # other steps' chunks
+    with pytest.raises(DatasetError, match="--all-frames"):
+        D.load_episodes(sorted(data.glob("*.hdf5")), vq, fast, phases=2)
+    with pytest.raises(ValueError, match=f"phases must be in 1..{STRIDE}"):
+        D.load_episodes(dense, vq, fast, phases=STRIDE + 1)

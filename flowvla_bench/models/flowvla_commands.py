@@ -49,7 +49,8 @@ def cmd_train(args) -> None:
                              "; give --init DIR, or --from-scratch for a random init")
     overrides = {k: v for k, v in (("frame_loss_weight", args.frame_loss_weight),
                                    ("keyframes_per_sample", args.keyframes),
-                                   ("history", args.history), ("lr", args.lr))
+                                   ("history", args.history), ("lr", args.lr),
+                                   ("phases", args.phases))
                  if v is not None}
     targs = TrainArgs(stage=args.stage, data=[Path(d) for d in args.data or [f"data/{args.suite}"]],
                       vq=Path(args.vq), fast=Path(args.fast or f"ckpt/fast-{args.suite}"),
@@ -210,6 +211,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--frame-loss-weight", type=float, help="lambda (default 1.0)")
     p.add_argument("--keyframes", type=int, help="stage 1: keyframes per sample")
     p.add_argument("--history", type=int, help="stage 2: (v, a) pairs per sample")
+    p.add_argument("--phases", type=int,
+                   help="stage 2: keyframe grids per demo (10: a sample at every step; needs "
+                        "demos collected with --all-frames; default 1)")
     p.add_argument("--wrist", action="store_true", help="add the eye-in-hand view")
     p.add_argument("--proprio", action="store_true", help="add binned proprio tokens")
     p.add_argument("--save-every", type=int, default=200)

@@ -34,6 +34,7 @@ class FlowVLAConfig:
     frame_loss_weight: float = 1.0  # lambda in L = CE(f) + lambda * CE(v)
     keyframes_per_sample: int = 3  # stage 1: v0..v_{T}, T = keyframes_per_sample - 1
     history: int = 2  # stage 2: (v, a) pairs per sample, the current one included
+    phases: int = 1  # stage 2: keyframe grids per demo (dataset.py); k: a sample every step
     camera: str = "agentview"  # the view that is tokenised as v_t (and whose flow is f_t)
     wrist: bool = False  # also put the eye-in-hand image into each observation span
     proprio: bool = False  # put binned proprio tokens after each observation (paper: off)
@@ -57,6 +58,8 @@ class FlowVLAConfig:
         if self.keyframes_per_sample < 2:
             raise ValueError("keyframes_per_sample must be >= 2 (v0 and at least one "
                              f"predicted frame), got {self.keyframes_per_sample}")
+        if self.phases < 1:
+            raise ValueError(f"phases must be >= 1, got {self.phases}")
         if self.history < 1:
             raise ValueError(f"history must be >= 1, got {self.history}")
         if self.d_model % self.n_heads:

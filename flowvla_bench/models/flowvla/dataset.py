@@ -10,6 +10,12 @@ file's and tokenizers' hashes. Samples are then cut from the episodes and built 
 - stage 2: for every keyframe ``t`` whose chunk ``actions[kf[t] : kf[t] + chunk]`` is
   complete, the ``history`` keyframes ending at ``t`` (fewer at the episode start), each
   followed by its chunk's FAST tokens.
+
+With ``phases = p > 1`` (stage 2, demos stored at every step: ``collect --all-frames``) a
+demo gives ``p`` episodes, on the keyframe grids that start at steps ``0, k/p, 2k/p, ...``
+(``k`` the keyframe stride): with ``p = k`` every step is a sample's current frame, as for
+BC, where one grid shows the policy only the states of every k-th step. The extra grids
+carry no flows (stage 2 reads none).
 """
 
 from __future__ import annotations
@@ -60,62 +66,93 @@ def data_hash(files: list[Path]) -> str:
     return h.hexdigest()[:16]
 
 
-def _encode_demo(f, name: str, vq, fast, camera: str, wrist: bool) -> dict[str, np.ndarray]:
+def phase_offsets(every: int, phases: int) -> list[int]:
+    """The first steps of the ``phases`` keyframe grids (``every`` steps apart)."""
+    if not 1 <= phases <= every:
+        raise ValueError(f"phases must be in 1..{every} (the keyframe stride), got {phases}")
+    return sorted({round(j * every / phases) for j in range(phases)})
+
+
+def _encode_demo(f, name: str, vq, fast, camera: str, wrist: bool, phases: int = 1
+                 ) -> dict[str, np.ndarray]:
+    """Codes of one demo; grid ``o > 0`` (``phases``) under keys prefixed ``p<o>/``."""
     base = f"data/{name}"
     stored = read(f, f"{base}/obs/keyframe_index")
     # data stored at every step (--all-frames) keeps the world model's keyframe stride
     every = int(f["data"].attrs.get("keyframe_every", 10))
-    keep = np.flatnonzero(stored % every == 0)
-    kf = stored[keep]
+    grids = {o: np.flatnonzero(stored % every == o) for o in phase_offsets(every, phases)}
+    kf = stored[grids[0]]
     pairs = read(f, f"{base}/flow/pair_index")
     if not np.array_equal(pairs, np.stack([kf[:-1], kf[1:]], 1)):
         raise DatasetError(f"{f.filename}: '{base}/flow/pair_index' is not the consecutive "
                            f"keyframe pairs ({every} steps apart); recompute it with "
                            "flowvla-bench flow")
-    out = {"frames": vq.encode(read(f, f"{base}/obs/{camera}_rgb")[keep]).numpy(),
-           "flows": vq.encode(read(f, f"{base}/flow_rgb/{camera}")).numpy(),
-           "wrist": (vq.encode(read(f, f"{base}/obs/eye_in_hand_rgb")[keep]).numpy() if wrist
-                     else np.zeros(0, np.int64)),
-           "proprio": np.concatenate([read(f, f"{base}/obs/{k}")[kf] for k in PROPRIO_KEYS],
-                                     1)}
-    tokens, lengths = [], []
-    if fast is not None:
-        actions = read(f, f"{base}/actions")
-        starts = [int(s) for s in kf if s + fast.chunk <= len(actions)]
-        if starts:
-            ids = fast.encode(np.stack([actions[s:s + fast.chunk] for s in starts]))
-            tokens, lengths = [i for chunk in ids for i in chunk], [len(c) for c in ids]
-    out["action_tokens"] = np.asarray(tokens, np.int64)
-    out["action_lengths"] = np.asarray(lengths, np.int64)
+    for o, rows in grids.items():
+        if not np.array_equal(stored[rows], np.arange(o, stored[-1] + 1, every)):
+            raise DatasetError(f"{f.filename}: demo {name} stores frames at keyframes only; "
+                               f"phases={phases} needs a frame at every step (collect "
+                               "--all-frames)")
+    used = np.unique(np.concatenate(list(grids.values())))  # each frame is encoded once
+    row = {int(r): i for i, r in enumerate(used)}
+
+    def codes(key: str) -> np.ndarray:
+        return vq.encode(read(f, f"{base}/obs/{key}")[used]).numpy()
+
+    frames = codes(f"{camera}_rgb")
+    wrists = codes("eye_in_hand_rgb") if wrist else None
+    proprio = np.concatenate([read(f, f"{base}/obs/{k}") for k in PROPRIO_KEYS], 1)
+    actions = read(f, f"{base}/actions") if fast is not None else None
+    out = {}
+    for o, rows in grids.items():
+        at = [row[int(r)] for r in rows]
+        tokens, lengths = [], []
+        if fast is not None:
+            starts = [int(s) for s in stored[rows] if s + fast.chunk <= len(actions)]
+            if starts:
+                ids = fast.encode(np.stack([actions[s:s + fast.chunk] for s in starts]))
+                tokens, lengths = [i for chunk in ids for i in chunk], [len(c) for c in ids]
+        prefix = f"p{o}/" if o else ""
+        out.update({
+            f"{prefix}frames": frames[at],
+            f"{prefix}flows": (vq.encode(read(f, f"{base}/flow_rgb/{camera}")).numpy() if o == 0
+                               else np.zeros((0, frames.shape[1]), np.int64)),
+            f"{prefix}wrist": wrists[at] if wrist else np.zeros(0, np.int64),
+            f"{prefix}proprio": proprio[stored[rows]],
+            f"{prefix}action_tokens": np.asarray(tokens, np.int64),
+            f"{prefix}action_lengths": np.asarray(lengths, np.int64)})
     return out
 
 
 def load_episodes(files: list[Path], vq, fast, camera: str = "agentview", wrist: bool = False,
                   data_fraction: float = 1.0, tokenizer_key: str | None = None,
-                  holdout_every: int = 0, split: str = "train") -> list[Episode]:
+                  holdout_every: int = 0, split: str = "train", phases: int = 1
+                  ) -> list[Episode]:
     """Tokenised episodes: of every file's demos, every ``holdout_every``-th is held out
     (``split="val"``); ``split="train"`` keeps the first ``ceil(data_fraction * n)`` of the
     other ``n``.
 
     ``tokenizer_key`` (the VQ and FAST directories' hashes) enables the code cache;
-    ``fast=None`` reads no actions (stage 1 trains on videos without actions)."""
+    ``fast=None`` reads no actions (stage 1 trains on videos without actions); ``phases``
+    keyframe grids per demo (module docstring), each an episode."""
     if not 0 < data_fraction <= 1:
         raise ValueError(f"data_fraction must be in (0, 1], got {data_fraction}")
     episodes = []
     for path in tqdm(files, desc="tokenise demos", leave=False):
+        grids = f"p{phases}" if phases > 1 else ""  # one grid keeps the older caches' keys
         key = hashlib.sha256(f"{checkpoint_hash(path)}{tokenizer_key}{camera}{wrist}{fast is None}"
-                             .encode()).hexdigest()[:16]
+                             f"{grids}".encode()).hexdigest()[:16]
         cache = path.parent / CACHE_DIR / f"{path.stem}_{key}.safetensors"
         f = open_dataset(path)
         try:
             instruction = str(f["data"].attrs["language_instruction"])
+            offsets = phase_offsets(int(f["data"].attrs.get("keyframe_every", 10)), phases)
             names = demo_names(f)
             check_finite(f, names)
             if tokenizer_key and cache.is_file():
                 arrays = load_file(str(cache))
             else:
-                arrays = {f"{n}/{k}": v for n in names
-                          for k, v in _encode_demo(f, n, vq, fast, camera, wrist).items()}
+                arrays = {f"{n}/{k}": v for n in names for k, v
+                          in _encode_demo(f, n, vq, fast, camera, wrist, phases).items()}
                 if tokenizer_key:  # atomically: trainers running side by side share it
                     cache.parent.mkdir(exist_ok=True)
                     tmp = cache.with_name(f"{cache.name}.{os.getpid()}.tmp")
@@ -126,12 +163,16 @@ def load_episodes(files: list[Path], vq, fast, camera: str = "agentview", wrist:
         held = [n for i, n in enumerate(names)
                 if holdout_every and i % holdout_every == holdout_every - 1]
         rest = [n for n in names if n not in held]
-        for n in held if split == "val" else rest[:math.ceil(data_fraction * len(rest))]:
-            lengths = np.cumsum(arrays[f"{n}/action_lengths"])
-            actions = np.split(arrays[f"{n}/action_tokens"], lengths[:-1]) if len(lengths) else []
-            episodes.append(Episode(instruction, arrays[f"{n}/frames"], arrays[f"{n}/flows"],
-                                    arrays[f"{n}/wrist"], arrays[f"{n}/proprio"],
-                                    [a.tolist() for a in actions]))
+        chosen = held if split == "val" else rest[:math.ceil(data_fraction * len(rest))]
+        for n in chosen:
+            for o in offsets:
+                p = f"{n}/p{o}/" if o else f"{n}/"
+                lengths = np.cumsum(arrays[f"{p}action_lengths"])
+                actions = (np.split(arrays[f"{p}action_tokens"], lengths[:-1]) if len(lengths)
+                           else [])
+                episodes.append(Episode(instruction, arrays[f"{p}frames"], arrays[f"{p}flows"],
+                                        arrays[f"{p}wrist"], arrays[f"{p}proprio"],
+                                        [a.tolist() for a in actions]))
     return episodes
 
 

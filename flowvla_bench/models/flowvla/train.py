@@ -119,7 +119,8 @@ def _train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None) -> Pa
     tok_key = checkpoint_hash(Path(args.vq)) + checkpoint_hash(Path(args.fast))
     episodes, val_episodes = (
         D.load_episodes(files, vq, fast if args.stage == 2 else None, cfg.camera, cfg.wrist,
-                        args.data_fraction, tok_key, args.holdout_every, split)
+                        args.data_fraction, tok_key, args.holdout_every, split,
+                        cfg.phases if args.stage == 2 else 1)
         for split in ("train", "val"))
     vocab = _vocabulary(files, vq, fast, cfg.proprio_bins)
     prange = D.proprio_stats(episodes)
