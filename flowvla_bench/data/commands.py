@@ -77,6 +77,17 @@ def cmd_show(args) -> None:
     print(f"wrote {out}")
 
 
+def cmd_export_lerobot(args) -> None:
+    from flowvla_bench.data.lerobot_export import ExportConfig, export_lerobot
+
+    summary = export_lerobot(ExportConfig(paths=tuple(args.paths), out=args.out,
+                                          repo_id=args.repo_id, max_demos=args.max_demos,
+                                          flow=not args.no_flow, vcodec=args.vcodec))
+    print(f"LeRobotDataset {summary['repo_id']} in {summary['root']}: {summary['episodes']} "
+          f"episodes, {summary['frames']} frames, {summary['tasks']} tasks; features: "
+          f"{', '.join(summary['features'])}")
+
+
 def add_commands(sub) -> None:
     p = sub.add_parser("collect", help="collect expert demonstrations into LIBERO-layout HDF5")
     p.add_argument("--suite", required=True)
@@ -122,6 +133,19 @@ def add_commands(sub) -> None:
     p.add_argument("--display-sigma", type=float,
                    help="re-encode flow maps with this sigma for viewing (default: stored maps)")
     p.set_defaults(func=cmd_show)
+
+    p = sub.add_parser("export-lerobot",
+                       help="write demos as a LeRobotDataset (v3); needs lerobot 0.4 "
+                            "(docs/lerobot.md)")
+    p.add_argument("paths", nargs="+", metavar="DATA_DIR",
+                   help="dataset files or folders of *_demo.hdf5 (collected with --all-frames)")
+    p.add_argument("--out", required=True, help="a new or empty folder")
+    p.add_argument("--repo-id", help="the dataset's repo id (default: flowvla-bench/<out name>)")
+    p.add_argument("--max-demos", type=int, help="the first N demos of each file (default: all)")
+    p.add_argument("--no-flow", action="store_true",
+                   help="leave out flow maps (LeRobot policies read every video as a camera)")
+    p.add_argument("--vcodec", default="libsvtav1", choices=("libsvtav1", "h264", "hevc"))
+    p.set_defaults(func=cmd_export_lerobot)
 
 
 if __name__ == "__main__":  # pragma: no cover
