@@ -1,7 +1,8 @@
-"""Where a number came from: package version and git commit."""
+"""Where a number came from: package version, git commit and checkpoint hashes."""
 
 from __future__ import annotations
 
+import hashlib
 import subprocess
 from pathlib import Path
 
@@ -24,3 +25,16 @@ def git_sha() -> str:
 
 def provenance() -> dict[str, str]:
     return {"version": __version__, "git_sha": git_sha()}
+
+
+def checkpoint_hash(path: Path) -> str:
+    """sha256 (first 16 hex digits) of a checkpoint file, or of a folder's files in order."""
+    h = hashlib.sha256()
+    files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
+    for f in files:
+        if path.is_dir():
+            h.update(str(f.relative_to(path)).encode() + b"\0")
+        with open(f, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()[:16]

@@ -1,4 +1,4 @@
-"""Task suites: which BDDL files make a suite, its gym id stem and its step limit."""
+"""Task suites: which BDDL files make a suite, its gym id, its step limit and no-op wait."""
 
 from __future__ import annotations
 
@@ -10,7 +10,11 @@ from functools import cached_property
 from importlib import resources
 from pathlib import Path
 
+import numpy as np
+
 INIT_STATES_PER_TASK = 50
+NOOP_WAIT_STEPS = 10  # no-op steps after reset, not counted toward the step limit
+NOOP_ACTION = np.array([0, 0, 0, 0, 0, 0, -1.0])  # zero motion, gripper open
 
 
 def tasks_root() -> Path:
@@ -33,6 +37,18 @@ class Suite:
     # A suite of loose BDDL files (e.g. LIBERO's own) instead of a folder under tasks/; their
     # fixed initial states are generated on first use and cached (``bddl_file_suite``).
     files: tuple[str, ...] = ()
+    noop_wait_steps: int = NOOP_WAIT_STEPS  # settle steps after each reset (LIBERO's protocol)
+
+    @property
+    def env_id(self) -> str:
+        return f"FlowVLA/{self.id_stem}-v0"
+
+    def step_limit(self) -> int:
+        """The step limit: the registered env spec's, else ``max_episode_steps``."""
+        import gymnasium as gym
+
+        spec = gym.spec(self.env_id) if self.env_id in gym.registry else None
+        return int((spec and spec.max_episode_steps) or self.max_episode_steps)
 
     @cached_property
     def task_files(self) -> list[Path]:

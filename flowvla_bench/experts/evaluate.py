@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from tqdm import tqdm
 
-from flowvla_bench.harness.tables import wilson_interval as wilson
+from flowvla_bench.stats import wilson_interval as wilson
 
 
 @dataclass

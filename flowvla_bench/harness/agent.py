@@ -40,6 +40,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from flowvla_bench.provenance import checkpoint_hash  # re-exported for old callers
+
 OBSERVATIONS = ("none", "proprio", "rgb", "state")
 ACTION_DIM = 7
 SPEC_KEYS = {"class", "checkpoint", "train_seed", "settings", "env", "description"}
@@ -215,16 +217,3 @@ def checkpoint_render(path: Path | None) -> dict[str, str]:
 
     meta = _checkpoint_meta(path)
     return dict(meta.get("render") or (RENDER_DEFAULTS if "data_hash" in meta else {}))
-
-
-def checkpoint_hash(path: Path) -> str:
-    """sha256 (first 16 hex digits) of a checkpoint file, or of a folder's files in order."""
-    h = hashlib.sha256()
-    files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
-    for f in files:
-        if path.is_dir():
-            h.update(str(f.relative_to(path)).encode() + b"\0")
-        with open(f, "rb") as fh:
-            for block in iter(lambda: fh.read(1 << 20), b""):
-                h.update(block)
-    return h.hexdigest()[:16]

@@ -18,7 +18,8 @@ from typing import Any
 
 import pandas as pd
 
-from flowvla_bench.harness.tables import markdown_table, wilson_interval
+from flowvla_bench.harness.tables import markdown_table
+from flowvla_bench.stats import wilson_interval
 
 SWEEP = "convergence"
 MODES = {"full": "FlowVLA", "no_cot": "no CoT"}  # the curve compared, then its baseline

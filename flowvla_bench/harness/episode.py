@@ -1,7 +1,7 @@
 """One evaluation episode: the env for an agent, the protocol, the outcome, the video.
 
 Protocol (LIBERO's ``run_libero_eval``): trial ``i`` resets to fixed initial state ``i``,
-then ``suite.noop_wait_steps`` (default 10) no-op steps (zero motion, gripper open) let
+then ``suite.noop_wait_steps`` (10) no-op steps (zero motion, gripper open) let
 the objects settle; these do **not** count toward the step limit. The agent then acts for
 at most ``max_steps`` steps (the suite's limit). Success is "the goal held at some step"
 (the env terminates on success), or, for suites with ``success_at_final_step`` (SimplerEnv),
@@ -22,11 +22,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from flowvla_bench.envs.suites import NOOP_ACTION, NOOP_WAIT_STEPS  # noqa: F401 (re-exported)
 from flowvla_bench.harness.agent import Agent, IncompatibleAgent, check_chunk
 
 logger = logging.getLogger(__name__)
-NOOP_WAIT_STEPS = 10
-NOOP_ACTION = np.array([0, 0, 0, 0, 0, 0, -1.0])
 VIDEO_SIZE = 256  # px; frames are upscaled so the overlaid instruction is legible
 
 
@@ -54,14 +53,12 @@ class Outcome:
 
 
 def suite_env_id(suite) -> str:
-    return f"FlowVLA/{suite.id_stem}-v0"
+    return suite.env_id
 
 
 def step_limit(suite) -> int:
-    """The suite's step limit: the registered env spec's, else the Suite's."""
-    env_id = suite_env_id(suite)
-    spec_steps = gym.spec(env_id).max_episode_steps if env_id in gym.registry else None
-    return int(spec_steps or suite.max_episode_steps)
+    """The suite's step limit (``Suite.step_limit``)."""
+    return suite.step_limit()
 
 
 def make_env(suite, task_index: int, variant: str | None, observation: str,
@@ -78,8 +75,8 @@ def make_env(suite, task_index: int, variant: str | None, observation: str,
         kwargs["cameras"] = tuple(cameras)
     if variant is not None:
         kwargs["variant"] = variant
-    wait = getattr(suite, "noop_wait_steps", NOOP_WAIT_STEPS)
-    env = gym.make(suite_env_id(suite), max_episode_steps=max_steps + wait,
+    wait = suite.noop_wait_steps
+    env = gym.make(suite.env_id, max_episode_steps=max_steps + wait,
                    disable_env_checker=True, **kwargs)
     if observation == "state":
         env = StateObservation(env)
@@ -135,7 +132,7 @@ def run_episode(env: gym.Env, agent: Agent, suite, job: EpisodeJob) -> Outcome:
                               options={"task": job.task_index, "init_state": job.trial})
         instruction = info.get("instruction", getattr(base, "instruction", ""))
         out.task = info.get("task", out.task)
-        wait = getattr(suite, "noop_wait_steps", NOOP_WAIT_STEPS)
+        wait = suite.noop_wait_steps
         terminated = truncated = False
         for i in range(wait):
             if observe is not None:

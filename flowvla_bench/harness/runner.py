@@ -330,10 +330,9 @@ def _task_name(job: EpisodeJob) -> str:
 def run(cfg: RunConfig) -> list[dict[str, Any]]:
     """Run the missing episodes of ``cfg``; returns all of its records (old and new)."""
     from flowvla_bench.envs.suites import get_suite
-    from flowvla_bench.harness.episode import step_limit
 
     suite = get_suite(cfg.suite)
-    max_steps = cfg.max_steps or step_limit(suite)
+    max_steps = cfg.max_steps or suite.step_limit()
     jobs = plan_jobs(cfg, max_steps)
     static = static_fields(cfg)
     wanted = {episode_key({**static, **make_record(static, j, Outcome(task=""))}): j

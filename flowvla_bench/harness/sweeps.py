@@ -38,7 +38,7 @@ from functools import cached_property
 from pathlib import Path
 from typing import Any
 
-from flowvla_bench.models.flowvla_commands import AGENT_OF_MODE
+from flowvla_bench.models.flowvla.config import AGENT_OF_MODE
 
 logger = logging.getLogger(__name__)
 
@@ -117,8 +117,8 @@ class Budget:
     def hashes(self) -> dict[str, str]:
         """Data, VQ and FAST hashes (computed once per sweep process)."""
         from flowvla_bench.data.layout import demo_files
-        from flowvla_bench.harness.agent import checkpoint_hash
         from flowvla_bench.models.flowvla.dataset import data_hash
+        from flowvla_bench.provenance import checkpoint_hash
 
         return {"data_hash": data_hash(demo_files(self.data_dirs)),
                 "vq_hash": checkpoint_hash(Path(self.vq)),
@@ -244,8 +244,8 @@ def train_stage(budget: Budget, cell: Cell, stage: int, out: Path, init: Path | 
                 eval_every: int = 0) -> Path:
     """Train (or finish training) one stage; returns its ``last`` checkpoint. A stage
     already at its step count is left alone."""
-    from flowvla_bench.harness.agent import checkpoint_hash
     from flowvla_bench.models.flowvla.train import TrainArgs, train
+    from flowvla_bench.provenance import checkpoint_hash
 
     steps = budget.steps(stage)
     spec = {"stage": stage, "suite": budget.trained_on, "config": budget.config, "mode": cell.mode,

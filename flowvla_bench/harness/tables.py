@@ -13,21 +13,13 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from scipy.stats import binomtest
+
+from flowvla_bench.stats import wilson_interval  # re-exported
 
 MIN_EPISODES = 20  # per seed; fewer and the cell is marked FEW
 FEW = "†"
 GROUP_COLUMNS = ("agent", "suite", "task_index", "task", "variant", "factor")
 NO_VARIANT = "none"  # the default scene (no domain shift); SimplerEnv's visual matching
-
-
-def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
-    """The Wilson score interval of a binomial proportion (scipy's ``binomtest``)."""
-    if n <= 0:
-        return (float("nan"), float("nan"))
-    ci = binomtest(int(successes), int(n)).proportion_ci(confidence_level=confidence,
-                                                          method="wilson")
-    return float(ci.low), float(ci.high)
 
 
 def records_frame(records: Sequence[dict[str, Any]]) -> pd.DataFrame:

@@ -10,10 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flowvla_bench.models.flowvla.config import MODES, SIZES
-
-AGENT_OF_MODE = {"full": "flowvla", "no_cot": "flowvla-no-cot",
-                 "no_flow_loss": "flowvla-no-flow-loss", "grouped": "flowvla-grouped"}
+from flowvla_bench.models.flowvla.config import AGENT_OF_MODE, MODES, SIZES
 
 
 def _success_hook(args):
@@ -121,7 +118,6 @@ def cmd_imagine(args) -> None:
 
 def cmd_eval_world_model(args) -> None:
     from flowvla_bench.data.layout import demo_files
-    from flowvla_bench.harness.agent import checkpoint_hash
     from flowvla_bench.harness.results import RecordWriter, read_records
     from flowvla_bench.models.flowvla.dataset import data_hash
     from flowvla_bench.models.flowvla.world_model import (
@@ -131,7 +127,7 @@ def cmd_eval_world_model(args) -> None:
         evaluate,
         load_demos,
     )
-    from flowvla_bench.provenance import provenance
+    from flowvla_bench.provenance import checkpoint_hash, provenance
 
     if args.threads:
         import torch

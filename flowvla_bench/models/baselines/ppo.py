@@ -23,8 +23,8 @@ import gymnasium as gym
 import numpy as np
 
 from flowvla_bench.envs.shaped_reward import ShapedReward
+from flowvla_bench.envs.suites import NOOP_ACTION, NOOP_WAIT_STEPS
 from flowvla_bench.envs.wrappers import StateObservation
-from flowvla_bench.harness.episode import NOOP_ACTION, NOOP_WAIT_STEPS, step_limit, suite_env_id
 from flowvla_bench.provenance import provenance
 
 logger = logging.getLogger(__name__)
@@ -71,10 +71,10 @@ def make_train_env(suite_name: str, task: int, max_steps: int | None = None) -> 
     if not 0 <= task < len(suite.task_files):
         raise ValueError(f"--task must be in 0..{len(suite.task_files) - 1} for {suite.name}, "
                          f"got {task}")
-    limit = max_steps or step_limit(suite)
-    wait = getattr(suite, "noop_wait_steps", NOOP_WAIT_STEPS)
+    limit = max_steps or suite.step_limit()
+    wait = suite.noop_wait_steps
     # as in the harness: the settle steps do not count toward the step limit
-    env = gym.make(suite_env_id(suite), task=task, obs_mode="proprio",
+    env = gym.make(suite.env_id, task=task, obs_mode="proprio",
                    max_episode_steps=limit + wait, disable_env_checker=True)
     return StateObservation(SettleOnReset(ShapedReward(env), wait))
 

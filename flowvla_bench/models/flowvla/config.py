@@ -16,6 +16,9 @@ from typing import Any
 from flowvla_bench.envs.cameras import CAMERA_NAMES
 
 MODES = ("full", "no_cot", "no_flow_loss", "grouped")
+# the agent spec (agents/<name>.toml) of each mode
+AGENT_OF_MODE = {"full": "flowvla", "no_cot": "flowvla-no-cot",
+                 "no_flow_loss": "flowvla-no-flow-loss", "grouped": "flowvla-grouped"}
 STAGES = (1, 2)
 
 

@@ -39,10 +39,10 @@ from flowvla_bench.data.layout import (
     open_dataset,
     read,
 )
-from flowvla_bench.harness.agent import checkpoint_hash
 from flowvla_bench.models.flowvla import sequence as S
 from flowvla_bench.models.flowvla.config import FlowVLAConfig
 from flowvla_bench.models.flowvla.vocab import Vocabulary
+from flowvla_bench.provenance import checkpoint_hash
 
 logger = logging.getLogger(__name__)
 PROPRIO_KEYS = ("ee_pos", "ee_ori", "gripper_states")  # the env's proprio vector, in order

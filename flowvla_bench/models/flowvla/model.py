@@ -136,9 +136,9 @@ def load_weights(model: torch.nn.Module, path: Path) -> torch.nn.Module:
 
 def load_tokenizer(checkpoint: Path, meta: dict[str, Any], name: str):
     """The ``vq`` or ``fast`` tokenizer a checkpoint references, checked against its hash."""
-    from flowvla_bench.harness.agent import checkpoint_hash
     from flowvla_bench.models.fast import FASTTokenizer
     from flowvla_bench.models.vq import VQTokenizer
+    from flowvla_bench.provenance import checkpoint_hash
 
     path = Path(meta[name])
     if not path.exists():

@@ -17,7 +17,6 @@ import torch
 from accelerate.utils import set_seed
 
 from flowvla_bench.data.layout import dataset_suites, demo_files, render_settings
-from flowvla_bench.harness.agent import checkpoint_hash
 from flowvla_bench.models.flowvla import dataset as D
 from flowvla_bench.models.flowvla.config import STAGES, FlowVLAConfig
 from flowvla_bench.models.flowvla.model import (
@@ -30,7 +29,7 @@ from flowvla_bench.models.flowvla.model import (
 )
 from flowvla_bench.models.flowvla.vocab import Vocabulary, fit_text_tokenizer
 from flowvla_bench.models.trainer import TrainingJob, fit, torch_threads
-from flowvla_bench.provenance import provenance
+from flowvla_bench.provenance import checkpoint_hash, provenance
 
 logger = logging.getLogger(__name__)
 BACKBONE = ("d_model", "n_layers", "n_heads", "d_ff", "max_positions", "rope_theta")
