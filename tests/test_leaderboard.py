@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from flowvla_bench.cli import main
-from flowvla_bench.harness.leaderboard import NOT_RUN, build, check
+from flowvla_bench.harness.leaderboard import NOT_RUN, README_BLOCK, build, check
 from flowvla_bench.harness.tables import wilson_interval
 
 REPO = Path(__file__).resolve().parents[1]
@@ -69,6 +69,24 @@ def test_check_fails_on_a_record_without_provenance(board):
     write(board, "random.jsonl", [bad])
     (problem,) = check(board)
     assert "results/random.jsonl:11: record lacks provenance (git_sha, command)" in problem
+
+
+def test_readme_results_block_is_written_by_build_and_checked(tmp_path):
+    root = tmp_path / "leaderboards"
+    write(root, "bc.jsonl", [episode("bc", s, 0, i, i < 3) for s in
+                             ("libero_spatial", "libero_object", "libero_goal", "libero_long")
+                             for i in range(4)])
+    readme = tmp_path / "README.md"
+    start, end = README_BLOCK
+    readme.write_text(f"# title\n\n{start}\nold table\n{end}\n\nafter\n")
+    build(root)
+    text = readme.read_text()
+    assert "| bc | 75.0% | 75.0% | 75.0% | 75.0% | 75.0% |" in text
+    assert text.startswith("# title\n") and text.endswith("\nafter\n") and "old" not in text
+    assert check(root) == []
+    readme.write_text(text.replace("| bc | 75.0%", "| bc | 95.0%"))
+    (problem,) = check(root)
+    assert "README.md is not what the records produce" in problem
 
 
 def test_simpler_table_has_visual_matching_and_variant_aggregation_with_grasp(tmp_path):
