@@ -324,7 +324,8 @@ def test_baseline_acts_for_one_episode_through_flowvla_bench_run(agent, trained,
     assert record.get("train_git_sha") == (meta.get("git_sha") or None)
     # evaluated in frames rendered the way its training data was (these synthetic demos
     # record no render settings, so they read as the defaults of before)
-    assert meta["render"] == {"robot_mesh": "lowpoly", "tessellation": "full"}
+    assert meta["render"] == {"robot_mesh": "lowpoly", "tessellation": "full",
+                              "camera_size": 128}
     assert record["env_kwargs"] == meta["render"]
     assert record["steps"] == 20 and record["failure_reason"] == "step limit 20 reached", record
 
@@ -339,19 +340,32 @@ def test_agents_are_evaluated_with_their_datas_render_settings(tmp_path):
     (new / "meta.json").write_text(json.dumps({"data_hash": "abc", "render": {
         "robot_mesh": "lowpoly", "tessellation": "coarse"}}))
     spec = AgentSpec("bc", "m:C", checkpoint=old)
-    assert spec.env_kwargs() == {"robot_mesh": "lowpoly", "tessellation": "full"}
-    assert AgentSpec("bc", "m:C", checkpoint=new).env_kwargs()["tessellation"] == "coarse"
-    assert AgentSpec("bc", "m:C", checkpoint=old,
-                     env={"tessellation": "coarse"}).env_kwargs()["tessellation"] == "coarse"
-    assert AgentSpec("random", "m:C").env_kwargs() == {}
+    assert spec.env_kwargs() == {"robot_mesh": "lowpoly", "tessellation": "full",
+                                 "camera_size": 128}
+    assert AgentSpec("bc", "m:C", checkpoint=new).env_kwargs() == {
+        "robot_mesh": "lowpoly", "tessellation": "coarse", "camera_size": 128}
+    # [env] that renders otherwise than the training data: an error naming both, unless asked
+    for key, value in (("tessellation", "coarse"), ("camera_size", 224)):
+        with pytest.raises(ValueError, match=f"{key}: trained .* \\[env\\] {value!r}"):
+            AgentSpec("bc", "m:C", checkpoint=old, env={key: value}).env_kwargs()
+        allowed = AgentSpec("bc", "m:C", checkpoint=old,
+                            env={key: value, "allow_render_mismatch": True}).env_kwargs()
+        assert allowed[key] == value and "allow_render_mismatch" not in allowed
+    assert AgentSpec("bc", "m:C", checkpoint=old, env={"camera_size": 128}).env_kwargs()
+    assert AgentSpec("random", "m:C", env={"camera_size": 224}).env_kwargs() == {
+        "camera_size": 224}
     files = []
-    for name, kwargs in (("a", {"tessellation": "coarse"}), ("b", {})):
+    for name, kwargs in (("a", {"tessellation": "coarse"}), ("b", {}),
+                         ("c", {"camera_heights": 224, "camera_widths": 224})):
         files.append(tmp_path / f"{name}.hdf5")
         with h5py.File(files[-1], "w") as f:
             f.create_group("data").attrs["env_args"] = json.dumps({"env_kwargs": kwargs})
-    assert render_settings(files[1:])["tessellation"] == "full"
-    with pytest.raises(DatasetError, match="rendered differently"):
-        render_settings(files)
+    assert render_settings(files[1:2]) == {"robot_mesh": "lowpoly", "tessellation": "full",
+                                           "camera_size": 128}
+    assert render_settings(files[2:])["camera_size"] == 224
+    for pair in (files[:2], files[1:]):
+        with pytest.raises(DatasetError, match="rendered differently"):
+            render_settings(pair)
 
 
 def test_shaped_reward_rises_through_the_stages_of_an_expert_episode():

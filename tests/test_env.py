@@ -268,3 +268,33 @@ def test_malformed_or_unplaceable_task_files_raise_clear_errors(spatial, tmp_pat
     unknown.write_text(text.replace("ramekin_1 - ramekin", "ramekin_1 - spaceship"))
     with pytest.raises(ValueError, match="unknown object category 'spaceship'.*known"):
         BDDLScene(load_bddl(unknown))
+
+
+def test_observe_on_demand_keeps_observations_in_its_space():
+    from flowvla_bench.envs.wrappers import ObserveOnDemand
+
+    env = ObserveOnDemand(gym.make("FlowVLA/LiberoSpatial-T00-v0", camera_size=64))
+    try:
+        check_env(env, skip_render_check=True)
+        obs, _ = env.reset(seed=0, options={"init_state": 0})
+        env.observe_next = False
+        skipped, _, _, _, info = env.step(np.zeros(7))
+        assert info["images_stale"] and env.observation_space.contains(skipped)
+        assert np.array_equal(skipped["agentview_rgb"], obs["agentview_rgb"])
+        assert not np.array_equal(skipped["proprio"], obs["proprio"]), "proprio is live"
+        env.observe_next = True
+        fresh, _, _, _, info = env.step(np.array([0.0, 0, 0.5, 0, 0, 0, 0]))
+        assert "images_stale" not in info and env.observation_space.contains(fresh)
+        assert not np.array_equal(fresh["agentview_rgb"], obs["agentview_rgb"]), "drawn again"
+    finally:
+        env.close()
+
+
+def test_state_observation_passes_check_env():
+    from flowvla_bench.envs.wrappers import StateObservation
+
+    env = StateObservation(gym.make("FlowVLA/LiberoSpatial-T00-v0", obs_mode="proprio"))
+    try:
+        check_env(env, skip_render_check=True)
+    finally:
+        env.close()

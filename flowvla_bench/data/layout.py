@@ -182,16 +182,20 @@ def dataset_suites(files) -> list[str]:
     return sorted(suites)
 
 
-RENDER_DEFAULTS = {"robot_mesh": "lowpoly", "tessellation": "full"}
+# TaskSuiteEnv's keywords that decide how frames look; a dataset made before one was
+# recorded used its default of then
+RENDER_DEFAULTS = {"robot_mesh": "lowpoly", "tessellation": "full", "camera_size": 128}
 
 
-def render_settings(files) -> dict[str, str]:
+def render_settings(files) -> dict[str, Any]:
     """The render settings the datasets' frames were made with; they must all agree, so
     that an agent trained on them can be evaluated in the env that made them."""
-    found: dict[str, dict[str, str]] = {}
+    found: dict[str, dict[str, Any]] = {}
     for path in files:
         with h5py.File(path, "r") as f:
-            kwargs = dataset_attrs(f).get("env_args", {}).get("env_kwargs", {})
+            kwargs = dict(dataset_attrs(f).get("env_args", {}).get("env_kwargs", {}))
+        if "camera_heights" in kwargs:  # robomimic's name, as collect writes it
+            kwargs.setdefault("camera_size", int(kwargs["camera_heights"]))
         found[str(path)] = {k: kwargs.get(k, v) for k, v in RENDER_DEFAULTS.items()}
     settings = {tuple(s.items()) for s in found.values()}
     if len(settings) > 1:

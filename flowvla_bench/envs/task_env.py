@@ -52,6 +52,11 @@ class TaskSuiteEnv(gym.Env):
             (``envs/variants.py``); ``reset(options={"variant": ...})`` overrides it for
             one episode. ``None`` or ``""`` is the base scene.
 
+    ``skip_images_next_step()`` makes the next ``step`` draw no image: its observation
+    repeats the last frames (still inside ``observation_space``), and its
+    ``info["images_stale"]`` is True. ``wrappers.ObserveOnDemand`` uses it inside action
+    chunks, whose observations nobody reads.
+
     Actions are 7 numbers (dx, dy, dz, droll, dpitch, dyaw, gripper; -1 opens, +1 closes).
     Values outside [-1, 1] are clipped; NaN, inf or a wrong shape raise ``ValueError``.
     ``reset(options={"task": i or name, "init_state": j})`` picks the task and the fixed
@@ -92,6 +97,8 @@ class TaskSuiteEnv(gym.Env):
         self.observation_space = spaces.Dict(obs)
         self.scene: BDDLScene | None = None
         self.renderer: SceneRenderer | None = None
+        self._skip_images = False
+        self._last_images: dict[str, np.ndarray] = {}
         self.task_index: int | None = None
         self.init_state: int | None = None
         if self.fixed_task is not None:
@@ -211,23 +218,34 @@ class TaskSuiteEnv(gym.Env):
             raise ValueError(f"action must be finite, got {action.tolist()}")
         if self.scene is None:
             raise RuntimeError("call reset() before step()")
+        draw = self.obs_mode == "rgb" and not self._skip_images
+        stale = self.obs_mode == "rgb" and self._skip_images
+        self._skip_images = False
         self.scene.step(np.clip(action, -1.0, 1.0))
         # robosuite leaves positions one physics substep behind its state: bring them up to
         # date, so observations, success and re-rendered dataset frames describe one instant
         mujoco.mj_forward(self.scene.mj_model, self.scene.mj_data)
-        if self.obs_mode == "rgb":  # llvmpipe rasterises while the checks below run
+        if draw:  # llvmpipe rasterises while the checks below run
             self._renderer().draw(self._camera_names())
         failure = self._instability()
         if failure is None:
             self.metrics.update()
         success = failure is None and self.metrics.success()
         info = self._info(success=success)
+        if stale:
+            info["images_stale"] = True
         if failure is not None:
             info["failure_reason"] = failure
             logger.warning("episode ended by simulator instability: %s", failure)
         # SimplerEnv's protocol reads success at the final step: no termination on success
         done = failure is not None or (success and not self.suite.success_at_final_step)
-        return self._observation(drawn=True), float(success), done, False, info
+        obs = ({"proprio": self.proprio(), **self._last_images} if stale
+               else self._observation(drawn=True))
+        return obs, float(success), done, False, info
+
+    def skip_images_next_step(self) -> None:
+        """The next ``step`` draws nothing and repeats the last frames (``images_stale``)."""
+        self._skip_images = True
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -253,7 +271,9 @@ class TaskSuiteEnv(gym.Env):
             renderer = self._renderer()
             images = (renderer.read() if drawn else
                       renderer.render_many(self._camera_names()))
-            obs.update(zip((f"{cam}_rgb" for cam in self.cameras), images, strict=True))
+            self._last_images = dict(zip((f"{cam}_rgb" for cam in self.cameras), images,
+                                         strict=True))
+            obs.update(self._last_images)
         return obs
 
     def proprio(self) -> np.ndarray:

@@ -3,7 +3,7 @@
 - ``StateObservation``: a flat ``Box`` of proprio and object poses, for RL libraries such
   as stable-baselines3 (privileged: it reads object poses from the simulator).
 - ``ObserveOnDemand``: renders the camera images only on the steps whose observation is
-  used (action-chunk boundaries), and returns proprio alone on the others.
+  used (action-chunk boundaries); the others repeat the last frames, marked stale.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from gymnasium import spaces
 POSE_DIM = 7  # position (3, m, world frame) + quaternion (w, x, y, z)
 
 
-class StateObservation(gym.ObservationWrapper):
+class StateObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     """Observation = ``proprio`` (8) followed by each movable object's pose (7 each).
 
     Objects are the task's non-fixture objects in the order the task file declares them
@@ -27,6 +27,7 @@ class StateObservation(gym.ObservationWrapper):
     """
 
     def __init__(self, env: gym.Env):
+        gym.utils.RecordConstructorArgs.__init__(self)  # so env.spec can recreate the stack
         super().__init__(env)
         scene = getattr(env.unwrapped, "scene", None)
         if scene is None:
@@ -48,27 +49,24 @@ class StateObservation(gym.ObservationWrapper):
         return np.concatenate([observation["proprio"], *poses]).astype(np.float32)
 
 
-class ObserveOnDemand(gym.Wrapper):
+class ObserveOnDemand(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Render images only when the next observation will be used.
 
     Set ``observe_next = False`` before a step whose observation nobody reads (inside an
-    action chunk): that step returns ``{"proprio": ...}`` alone and renders nothing.
-    ``reset`` always observes. The wrapped env must be a ``TaskSuiteEnv`` with
-    ``obs_mode="rgb"``; this flips its ``obs_mode`` for the skipped steps.
+    action chunk): that step draws no image, and its observation repeats the last frames
+    with ``info["images_stale"] = True``, so every observation stays inside the
+    observation space. ``reset`` always observes. The wrapped env must be a
+    ``TaskSuiteEnv`` with ``obs_mode="rgb"``.
     """
 
     def __init__(self, env: gym.Env):
+        gym.utils.RecordConstructorArgs.__init__(self)  # so env.spec can recreate the stack
         super().__init__(env)
         if getattr(env.unwrapped, "obs_mode", None) != "rgb":
             raise ValueError("ObserveOnDemand wraps an env made with obs_mode='rgb'")
         self.observe_next = True
 
     def step(self, action: Any):
-        base = self.env.unwrapped
-        if self.observe_next:
-            return self.env.step(action)
-        base.obs_mode = "proprio"
-        try:
-            return self.env.step(action)
-        finally:
-            base.obs_mode = "rgb"
+        if not self.observe_next:
+            self.env.unwrapped.skip_images_next_step()
+        return self.env.step(action)

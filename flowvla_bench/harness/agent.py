@@ -83,8 +83,25 @@ class AgentSpec:
 
     def env_kwargs(self) -> dict[str, Any]:
         """gym.make keywords: the render settings of the checkpoint's training data (an
-        agent is evaluated in frames made the way its data was), then the spec's ``[env]``."""
-        return {**checkpoint_render(self.checkpoint), **self.env}
+        agent is evaluated in frames made the way its data was), then the spec's ``[env]``.
+
+        An ``[env]`` that renders otherwise than the training data (another camera size,
+        robot mesh or tessellation) is an error unless it also sets
+        ``allow_render_mismatch = true``: the agent then sees frames unlike its data (and
+        resizes images of another size)."""
+        render = checkpoint_render(self.checkpoint)
+        env = dict(self.env)
+        allow = env.pop("allow_render_mismatch", False)
+        clash = {k: (render[k], env[k]) for k in render.keys() & env.keys()
+                 if env[k] != render[k]}
+        if clash and allow is not True:
+            raise ValueError(
+                f"agent {self.name!r}: the spec's [env] renders otherwise than the checkpoint's "
+                f"training data (" + ", ".join(f"{k}: trained {a!r}, [env] {b!r}"
+                                               for k, (a, b) in sorted(clash.items()))
+                + f"; checkpoint {self.checkpoint}): remove those [env] keys, or set "
+                "allow_render_mismatch = true in [env] to evaluate on other frames anyway")
+        return {**render, **env}
 
 
 def agents_dir() -> Path:
@@ -210,10 +227,13 @@ def checkpoint_provenance(path: Path | None) -> dict[str, Any]:
     return out
 
 
-def checkpoint_render(path: Path | None) -> dict[str, str]:
+def checkpoint_render(path: Path | None) -> dict[str, Any]:
     """How the frames a checkpoint was trained on were rendered (``meta.json``'s ``render``).
-    A checkpoint made before that was recorded, trained on data, used the defaults of then."""
+    A setting its checkpoint does not record (made before it was), for a checkpoint trained
+    on data, is the default of then."""
     from flowvla_bench.data.layout import RENDER_DEFAULTS
 
     meta = _checkpoint_meta(path)
-    return dict(meta.get("render") or (RENDER_DEFAULTS if "data_hash" in meta else {}))
+    if "render" not in meta and "data_hash" not in meta:
+        return {}
+    return {**RENDER_DEFAULTS, **(meta.get("render") or {})}

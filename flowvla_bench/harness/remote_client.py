@@ -275,12 +275,14 @@ class RemoteAgent:
 
     # ---------------------------------------------------------------- episode
     def _check_env(self, env: Any) -> None:
-        """The served agent's render settings (its training data's) against this env's."""
+        """The served agent's render settings (its training data's) against this env's;
+        the camera size may differ, since images are resized to ``image_size``."""
         want = self.metadata.get("env_kwargs") if self.server_agent else None
         if not want or env is None:
             return
         differ = {k: (v, getattr(env, k)) for k, v in want.items()
-                  if isinstance(v, str | int | float | bool) and hasattr(env, k)
+                  if k != "camera_size" and isinstance(v, str | int | float | bool)
+                  and hasattr(env, k)
                   and getattr(env, k) != v}
         if differ:
             lines = ", ".join(f"{k} = {v[0]!r}" for k, v in differ.items())
