@@ -9,12 +9,10 @@ import os
 import sys
 from collections.abc import Callable
 
-# Each layer adds its subcommands with ``add_commands(subparsers)``.
-COMMAND_MODULES: tuple[str, ...] = ("flowvla_bench.harness.commands", "flowvla_bench.data.commands",
-                                   "flowvla_bench.envs.metaworld_commands",
-                                   "flowvla_bench.models.tokenizer_commands",
-                                   "flowvla_bench.models.flowvla_commands",
-                                   "flowvla_bench.models.baselines.commands")
+# Each family adds its subcommands with ``add_commands(subparsers)``, in this order.
+COMMAND_MODULES: tuple[str, ...] = tuple(
+    f"flowvla_bench.commands.{name}"
+    for name in ("harness", "data", "metaworld", "tokenizers", "flowvla", "baselines"))
 
 
 def _tasks(arg: str | None, n: int) -> list[int]:

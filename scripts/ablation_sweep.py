@@ -6,7 +6,7 @@ the harness on the stage-2 checkpoint. The records go to
 ``episodes.csv`` (each seed's Wilson interval) are rebuilt from them with the leaderboard's
 own code. ``--publish leaderboards`` copies the records into ``leaderboards/results/`` and
 rebuilds the leaderboard. Rerunning the command resumes: finished stages and recorded
-episodes are skipped (see ``flowvla_bench/harness/sweeps.py``).
+episodes are skipped (see ``flowvla_bench/experiments/sweeps.py``).
 
     python scripts/ablation_sweep.py --suite libero_long --seeds 0 1 2 --config mini
 """
@@ -18,7 +18,8 @@ import logging
 from pathlib import Path
 
 from flowvla_bench.cli import exit_on_bad_input
-from flowvla_bench.harness import sweeps
+from flowvla_bench.experiments import sweeps
+from flowvla_bench.experiments.pages import PAPER_PAGES
 from flowvla_bench.harness.leaderboard import load_results, render
 
 MODES = ("full", "no_cot", "no_flow_loss", "grouped")
@@ -57,7 +58,7 @@ def main(argv: list[str] | None = None) -> None:
     records, problems = load_results(board)
     if problems:
         raise ValueError("; ".join(problems))
-    pages = render(records)
+    pages = render(records, (PAPER_PAGES,))
     for name in ("ablations.md", "episodes.csv"):
         sweeps.write_text(board / name, pages[name])
     print(f"\n{board / 'ablations.md'} ({len(records)} records; {budget.statement()}):\n")

@@ -7,11 +7,11 @@ For every mode (full, no_cot), data fraction and seed: stage 1 and stage 2 on th
 ``convergence.csv`` (one row per curve and step, Wilson interval per seed, mean ± std
 across seeds), ``convergence.png`` (success and grasp vs step, as in the paper's figure)
 and ``convergence.md``, which gives for each fraction the step at which each curve first
-reaches the other's peak (``flowvla_bench/harness/convergence.py``; grasp, the object held
+reaches the other's peak (``flowvla_bench/experiments/convergence.py``; grasp, the object held
 at any step, is the signal left where success is near zero). ``--publish leaderboards``
 copies the records there, and ``flowvla-bench leaderboard build`` regenerates the same three
 files in ``leaderboards/`` (``check`` compares the CSV and Markdown). Rerunning the command
-resumes (see ``flowvla_bench/harness/sweeps.py``).
+resumes (see ``flowvla_bench/experiments/sweeps.py``).
 
     python scripts/convergence_sweep.py --suite libero_long --fractions 1.0 0.5 --eval-every 100
 """
@@ -23,7 +23,7 @@ import logging
 from pathlib import Path
 
 from flowvla_bench.cli import exit_on_bad_input
-from flowvla_bench.harness import convergence, sweeps
+from flowvla_bench.experiments import convergence, sweeps
 from flowvla_bench.harness.leaderboard import provenance_section
 from flowvla_bench.harness.results import read_records
 

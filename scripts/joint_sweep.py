@@ -5,8 +5,9 @@ every suite.
 The records go to ``<out>/joint/results/joint_<agent>_<suite>.jsonl``. Each carries
 ``train_suites`` (from the checkpoint), so the leaderboard puts them in rows of their own,
 ``<agent> (joint)``, beside the agents trained on one suite. ``--publish leaderboards``
-copies them into ``leaderboards/results/`` and rebuilds ``libero.md``. Rerunning the command
-resumes: finished stages and recorded episodes are skipped (``flowvla_bench/harness/sweeps.py``).
+copies them into ``leaderboards/results/`` and rebuilds ``libero.md``. Rerunning the
+command resumes: finished stages and recorded episodes are skipped
+(``flowvla_bench/experiments/sweeps.py``).
 
     python scripts/joint_sweep.py --data data/train/libero_spatial data/train/libero_object \\
         data/train/libero_goal data/train/libero_long --vq ckpt/vq-mini-joint \\
@@ -30,7 +31,7 @@ from pathlib import Path
 
 from flowvla_bench.cli import exit_on_bad_input
 from flowvla_bench.envs.variants import PROTOCOLS, protocols_variants
-from flowvla_bench.harness import sweeps
+from flowvla_bench.experiments import sweeps
 from flowvla_bench.harness.leaderboard import LIBERO_SUITES
 
 MODES = ("full", "no_cot", "no_flow_loss", "grouped")

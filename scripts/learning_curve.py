@@ -23,9 +23,9 @@ import pandas as pd
 
 from flowvla_bench.cli import exit_on_bad_input
 from flowvla_bench.envs.suites import get_suite
+from flowvla_bench.experiments.sweeps import command_line
 from flowvla_bench.harness.agent import load_spec
 from flowvla_bench.harness.runner import RunConfig, run
-from flowvla_bench.harness.sweeps import command_line
 from flowvla_bench.harness.tables import wilson_interval
 from flowvla_bench.models.trainer import read_log
 

@@ -236,7 +236,7 @@ def test_centred_minilm_separates_near_identical_instructions():
 
 
 def test_config_overrides_parse_by_field_type():
-    from flowvla_bench.models.baselines.commands import parse_overrides
+    from flowvla_bench.commands.baselines import parse_overrides
 
     assert parse_overrides(["epochs=2.5", "ema_decay=0", "wrist=true", "width=16",
                             "down_dims=32,64", "language=learned"]) == {

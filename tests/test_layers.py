@@ -1,8 +1,8 @@
 """No module of flowvla_bench imports from a layer above its own (docs: DESIGN.md).
 
 Lowest first: top-level helpers (provenance, stats) < sim < envs < experts < data < models
-< harness < commands. CLI modules (``cli.py``, ``commands.py``, ``*_commands.py``) are the
-commands layer wherever they live. Imports inside functions count too.
+< harness < commands, experiments (the top floor: the CLI's subcommands, ``cli.py``, and the
+FlowVLA paper's sweeps and pages). Imports inside functions count too.
 """
 
 from __future__ import annotations
@@ -13,14 +13,20 @@ from pathlib import Path
 import flowvla_bench
 
 PACKAGE = Path(flowvla_bench.__file__).parent
-LAYERS = ("base", "sim", "envs", "experts", "data", "models", "harness", "commands")
+LAYERS = ("base", "sim", "envs", "experts", "data", "models", "harness", "commands",
+          "experiments")
+TOP = ("commands", "experiments")  # one floor: either may import the other
 
 
 def layer_of(module: str) -> str:
     parts = module.split(".")
-    if parts[-1] in ("cli", "commands") or parts[-1].endswith("_commands"):
+    if module == "flowvla_bench.cli":
         return "commands"
     return parts[1] if len(parts) > 1 and parts[1] in LAYERS else "base"
+
+
+def floor(layer: str) -> int:
+    return LAYERS.index(TOP[0]) if layer in TOP else LAYERS.index(layer)
 
 
 def module_name(path: Path) -> str:
@@ -61,9 +67,9 @@ def upward_imports() -> list[str]:
         module = module_name(path)
         if module == "flowvla_bench":  # the package entry point: it registers the gym ids
             continue
-        own = LAYERS.index(layer_of(module))
+        own = floor(layer_of(module))
         for line, name in imported_modules(path, module):
-            if LAYERS.index(layer_of(name)) > own:
+            if floor(layer_of(name)) > own:
                 found.append(f"{path.relative_to(PACKAGE.parent)}:{line} ({layer_of(module)}) "
                              f"imports {name} ({layer_of(name)})")
     return found
@@ -71,9 +77,10 @@ def upward_imports() -> list[str]:
 
 def test_layer_map_puts_cli_modules_on_top_and_helpers_at_the_bottom():
     assert layer_of("flowvla_bench.provenance") == "base"
-    assert layer_of("flowvla_bench.models.flowvla_commands") == "commands"
-    assert layer_of("flowvla_bench.data.commands") == "commands"
+    assert layer_of("flowvla_bench.commands.flowvla") == "commands"
+    assert layer_of("flowvla_bench.experiments.sweeps") == "experiments"
     assert layer_of("flowvla_bench.cli") == "commands"
+    assert floor("experiments") == floor("commands") > floor("harness")
     assert layer_of("flowvla_bench.envs.suites") == "envs"
 
 

@@ -6,12 +6,22 @@ from pathlib import Path
 import pytest
 
 from flowvla_bench.cli import main
-from flowvla_bench.harness.leaderboard import NOT_RUN, README_BLOCK, build, check
+from flowvla_bench.experiments.pages import PAPER_PAGES
+from flowvla_bench.harness import leaderboard
+from flowvla_bench.harness.leaderboard import NOT_RUN, README_BLOCK
 from flowvla_bench.harness.tables import wilson_interval
 
 REPO = Path(__file__).resolve().parents[1]
 PROV = {"version": "0.1.0", "git_sha": "abc1234", "command": "flowvla-bench run ...",
         "checkpoint": None, "checkpoint_hash": None, "train_seed": None, "kind": "episode"}
+
+
+def build(root):  # as ``flowvla-bench leaderboard build``: with the paper's pages
+    return leaderboard.build(root, (PAPER_PAGES,))
+
+
+def check(root):
+    return leaderboard.check(root, (PAPER_PAGES,))
 
 
 def episode(agent, suite, task_index, trial, success, **kw):
@@ -117,3 +127,18 @@ def test_committed_leaderboards_are_what_their_records_produce():
     if not (root / "results").is_dir():
         pytest.skip("no leaderboards/results in this checkout")
     assert check(root) == [], "run `flowvla-bench leaderboard build` and commit the result"
+
+
+def test_generic_board_builds_alone_and_pages_above_claim_their_records(tmp_path):
+    write(tmp_path, "a.jsonl", [episode("bc", "libero_spatial", 0, i, True) for i in range(3)]
+          + [episode("bc", "libero_spatial", 0, i, False, sweep="mine") for i in range(3, 6)])
+    mine = leaderboard.Pages(text=lambda records, df, episodes: {"mine.md": str(len(records))},
+                             claims=lambda r: r.get("sweep") == "mine")
+    plain = leaderboard.render(leaderboard.load_results(tmp_path)[0])
+    assert "ablations.md" not in plain and "mine.md" not in plain
+    assert "3/6" in plain["libero.md"] or "50.0%" in plain["libero.md"]
+    claimed = leaderboard.render(leaderboard.load_results(tmp_path)[0], (mine,))
+    assert claimed["mine.md"] == "6", "a page gets every record"
+    assert "100.0%" in claimed["libero.md"], "the generic tables leave claimed records out"
+    leaderboard.build(tmp_path, (mine,))
+    assert (tmp_path / "mine.md").read_text() == "6" and leaderboard.check(tmp_path, (mine,)) == []

@@ -6,7 +6,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import flowvla_bench  # noqa: F401  (registers the ids)
-from flowvla_bench.envs.metaworld_commands import run_metaworld_expert
+from flowvla_bench.commands.metaworld import run_metaworld_expert
 from flowvla_bench.envs.metaworld_env import MT10_TASKS, TASKS, MetaWorldEnv, metaworld_id
 from flowvla_bench.envs.registration import register_metaworld_envs
 
@@ -144,7 +144,7 @@ def test_bad_input_gets_clear_errors(mt10):
 
 @pytest.mark.slow
 def test_mt10_experts_succeed_mostly():
-    from flowvla_bench.envs.metaworld_commands import evaluate_metaworld_experts
+    from flowvla_bench.commands.metaworld import evaluate_metaworld_experts
 
     results = evaluate_metaworld_experts(list(MT10_TASKS), 10, 2)
     assert np.mean([r["success"] for r in results]) >= 0.9

@@ -32,6 +32,10 @@ def test_wheel_ships_tasks_states_assets_and_agents(wheel):
         assert f"flowvla_bench/sim/assets/{asset}.xml" in names
     assert "flowvla_bench/agents/__init__.py" in names
     assert "flowvla_bench/agents/scripted.toml" in names
+    # every package of the source tree ships (a folder missing from pyproject's list would not)
+    source = ROOT / "flowvla_bench"
+    for init in source.rglob("__init__.py"):
+        assert f"flowvla_bench/{init.relative_to(source).as_posix()}" in names, init
 
 
 def test_installed_copy_finds_tasks_from_another_directory(wheel, tmp_path):

@@ -19,8 +19,8 @@ import pytest
 from test_baselines import tiny, write_suite
 
 from flowvla_bench.cli import main
+from flowvla_bench.commands.harness import with_settings
 from flowvla_bench.harness.agent import IncompatibleAgent, build_agent, load_spec
-from flowvla_bench.harness.commands import with_settings
 from flowvla_bench.harness.remote_client import ServerUnreachable, packb, unpackb
 from flowvla_bench.harness.remote_server import PolicyServer
 from flowvla_bench.harness.runner import RunConfig, run

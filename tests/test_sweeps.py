@@ -13,20 +13,27 @@ from pathlib import Path
 import pytest
 from test_flowvla_train import synthetic  # noqa: F401  (the shared fixture)
 
-from flowvla_bench.harness.convergence import first_step_reaching, peak, reach_peak
-from flowvla_bench.harness.leaderboard import NOT_RUN, check
-from flowvla_bench.harness.results import episode_key, read_records
-from flowvla_bench.harness.sweeps import (
+from flowvla_bench.experiments.convergence import first_step_reaching, peak, reach_peak
+from flowvla_bench.experiments.pages import PAPER_PAGES
+from flowvla_bench.experiments.sweeps import (
     Budget,
     Cell,
     publish,
     train_stage,
     trained_step,
 )
+from flowvla_bench.harness import leaderboard
+from flowvla_bench.harness.leaderboard import NOT_RUN
+from flowvla_bench.harness.results import episode_key, read_records
 from flowvla_bench.models.trainer import read_log
 
 REPO = Path(__file__).resolve().parents[1]
 SUITE = "libero_spatial"
+
+
+def check(board):
+    """The leaderboard check of ``flowvla-bench leaderboard check``: with the paper's pages."""
+    return leaderboard.check(board, (PAPER_PAGES,))
 
 
 # ------------------------------------------------------------------ analysis
@@ -104,7 +111,7 @@ def test_a_sweep_given_an_unknown_suite_names_the_valid_ones(tmp_path):
 
 
 def test_proprio_cells_share_stage_1_and_train_a_stage_2_of_their_own(synthetic, tmp_path):  # noqa: F811
-    from flowvla_bench.harness.sweeps import train_cell
+    from flowvla_bench.experiments.sweeps import train_cell
     from flowvla_bench.models.flowvla.model import load_checkpoint
 
     plain, proprio = budget(synthetic), budget(synthetic, proprio=True)

@@ -12,6 +12,7 @@ import pytest
 from test_flowvla_train import SIZE, args, synthetic, write_synthetic_suite  # noqa: F401
 
 from flowvla_bench.data.flowmap import endpoint_error
+from flowvla_bench.experiments.pages import PAPER_PAGES
 from flowvla_bench.harness.leaderboard import load_results, render
 from flowvla_bench.harness.results import read_records
 from flowvla_bench.models.flowvla.model import CheckpointError
@@ -114,7 +115,7 @@ def test_cli_records_feed_the_leaderboard_and_a_rerun_replaces_them(
     records = read_records(out).records
     assert len(records) == 4 * 3 * H, "a rerun replaces its records, it does not add"
     assert (tmp_path / "drift.png").stat().st_size > 0
-    page = render(load_results(tmp_path)[0])["world_model.md"]
+    page = render(load_results(tmp_path)[0], (PAPER_PAGES,))["world_model.md"]
     flowvla = [ln for ln in page.splitlines() if "| FlowVLA |" in ln][0]
     value = next(r["value"] for r in records if r["agent"] == "flowvla"
                  and r["metric"] == "psnr" and r["horizon"] == 1)

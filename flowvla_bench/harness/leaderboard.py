@@ -1,31 +1,27 @@
 """``leaderboards/``: Markdown and CSV tables regenerated from ``results/*.jsonl``.
 
-``build`` writes ``libero.md``, ``simpler.md``, ``ablations.md``, ``world_model.md``,
-``metaworld.md``, ``episodes.csv``, and ``convergence.md``, ``.csv`` and ``.png`` (paper Q3,
-from the records with ``sweep = "convergence"``, which no other table counts: they are
-evaluations of intermediate checkpoints); ``check`` rebuilds them in memory (all but the
-PNG) and fails when a file on disk differs or a record lacks provenance. Every table ends
-with how its numbers were produced: the commands, checkpoints, package versions and git
-commits of its records. Cells without records say "not run". Output is sorted and carries
-no timestamps, so the same records always give the same bytes.
-
-Record kinds: episode records (``kind = "episode"``, written by ``flowvla-bench run``) and
-world-model records (``kind = "world_model"``, written by ``flowvla-bench eval-world-model``:
-``agent``, ``suite``, ``metric`` (one of ``WORLD_MODEL_METRICS``), ``horizon``, ``value``,
-``n``, ``train_seed``, plus provenance).
+``build`` writes ``libero.md``, ``simpler.md``, ``metaworld.md``, ``episodes.csv``, the
+README's results block, and the pages of any ``Pages`` it is given (``experiments.pages``:
+the FlowVLA paper's ablations, world model and convergence); ``check`` rebuilds them in
+memory (all but images) and fails when a file on disk differs or a record lacks
+provenance. Every table ends with how its numbers were produced: the commands,
+checkpoints, package versions and git commits of its records. Cells without records say
+"not run". Output is sorted and carries no timestamps, so the same records always give the
+same bytes. The generic tables count episode records (``kind = "episode"``, written by
+``flowvla-bench run``); other kinds are for the pages that know them.
 """
 
 from __future__ import annotations
 
 import difflib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from flowvla_bench.harness import convergence
 from flowvla_bench.harness.results import missing_provenance, read_records
 from flowvla_bench.harness.tables import (
     FEW,
@@ -43,14 +39,6 @@ NOT_RUN = "not run"
 JOINT = "(joint)"
 LIBERO_SUITES = {"libero_spatial": "Spatial", "libero_object": "Object",
                  "libero_goal": "Goal", "libero_long": "Long"}
-# Agent spec names of the paper's ablations (Q4), in table order.
-ABLATIONS = {"flowvla": "full", "flowvla-no-cot": "no CoT",
-             "flowvla-no-flow-loss": "no flow loss", "flowvla-grouped": "grouped"}
-WORLD_MODEL_AGENTS = {"flowvla": "FlowVLA", "flowvla-no-cot": "no CoT (UniVLA-style)",
-                      "flowvla-no-flow-loss": "no flow loss (flow tokens unsupervised)",
-                      "copy-last-frame": "reference: copy v_t, zero flow",
-                      "vq-reconstruction": "reference: tokenizer round trip (ceiling)"}
-WORLD_MODEL_METRICS = {"flow_epe": "flow EPE (px) ↓", "psnr": "PSNR (dB) ↑", "ssim": "SSIM ↑"}
 EPISODE_REQUIRED = ("suite", "task_index", "trial", "success", "steps")
 # the README's results table sits between these lines; build rewrites it, check compares it
 README_BLOCK = ("<!-- leaderboard build: libero summary -->", "<!-- end of leaderboard build -->")
@@ -101,19 +89,19 @@ def provenance_section(records: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def _page(title: str, intro: str, body: str, records: list[dict[str, Any]]) -> str:
+def page(title: str, intro: str, body: str, records: list[dict[str, Any]]) -> str:
     return (f"# {title}\n\n{HEADER}\n\n{intro}\n\n{body}\n\n"
             f"{provenance_section(records)}\n")
 
 
-def _cells(df: pd.DataFrame, by: list[str]) -> dict[tuple, pd.Series]:
+def cells_by(df: pd.DataFrame, by: list[str]) -> dict[tuple, pd.Series]:
     if df.empty:
         return {}
     cells, _ = success_table(df, by=by)
     return {tuple(r[c] for c in by): r for _, r in cells.iterrows()}
 
 
-def _few_note(cells: dict[tuple, pd.Series]) -> str:
+def few_note(cells: dict[tuple, pd.Series]) -> str:
     if any(r["few"] for r in cells.values()):
         return f"\n\n{FEW} fewer than {MIN_EPISODES} episodes (per training seed) in the cell."
     return ""
@@ -146,7 +134,7 @@ def _compact_cell(row: pd.Series) -> str:
 def libero_summary(df: pd.DataFrame) -> str:
     """The README's results table: libero.md's agent x suite cells without intervals."""
     df = df[df["suite"].isin(list(LIBERO_SUITES))]
-    cells = _cells(df, ["agent", "suite"])
+    cells = cells_by(df, ["agent", "suite"])
     agents = sorted(df["agent"].unique()) if len(df) else []
     rows = _libero_rows(cells, agents, _compact_cell, NOT_RUN)
     return markdown_table(["agent", *LIBERO_SUITES.values(), "Avg"], rows) if rows \
@@ -155,26 +143,26 @@ def libero_summary(df: pd.DataFrame) -> str:
 
 def libero_md(df: pd.DataFrame, records: list[dict]) -> str:
     df = df[df["suite"].isin(list(LIBERO_SUITES))]
-    cells = _cells(df, ["agent", "suite"])
+    cells = cells_by(df, ["agent", "suite"])
     agents = sorted(df["agent"].unique()) if len(df) else []
     rows = _libero_rows(cells, agents, format_cell, f"{NOT_RUN} (needs all four suites)")
     body = markdown_table(["agent", *LIBERO_SUITES.values(), "Avg"], rows) if rows \
         else f"{NOT_RUN}: no LIBERO records yet."
-    body += _few_note(cells)
-    task_cells = _cells(df, ["agent", "suite", "task_index", "task"]) if len(df) else {}
+    body += few_note(cells)
+    task_cells = cells_by(df, ["agent", "suite", "task_index", "task"]) if len(df) else {}
     for s, label in LIBERO_SUITES.items():
         keys = sorted(k for k in task_cells if k[1] == s)
         if not keys:
             continue
         trows = [[k[0], f"T{int(k[2]):02d} {k[3]}", format_cell(task_cells[k])] for k in keys]
         body += f"\n\n### {label}, per task\n\n" + markdown_table(
-            ["agent", "task", "success"], trows) + _few_note({k: task_cells[k] for k in keys})
+            ["agent", "task", "success"], trows) + few_note({k: task_cells[k] for k in keys})
     intro = ("LIBERO-style suites (paper Q1): trial i starts from fixed initial state i, "
              "then 10 no-op steps, then the suite's step limit. Avg is the mean of the four "
              f"suite success rates. An agent marked {JOINT} is one checkpoint trained on the "
              "demos of several suites at once (UniVLA and the paper train on all four); the "
              "others are trained on each suite's demos alone. " + CELL_NOTE)
-    return _page("LIBERO", intro, body, records)
+    return page("LIBERO", intro, body, records)
 
 
 def simpler_md(df: pd.DataFrame, records: list[dict]) -> str:
@@ -186,8 +174,8 @@ def simpler_md(df: pd.DataFrame, records: list[dict]) -> str:
         df = df.assign(protocol=np.where(df["variant"] == NO_VARIANT, "visual matching",
                                          "variant aggregation"))
         by = ["agent", "suite", "task"]
-        vm = _cells(df[df["protocol"] == "visual matching"], by)
-        fac = _cells(df[df["protocol"] == "variant aggregation"], by + ["factor"])
+        vm = cells_by(df[df["protocol"] == "visual matching"], by)
+        fac = cells_by(df[df["protocol"] == "variant aggregation"], by + ["factor"])
         va = _factor_mean(fac)
         keys = sorted(set(vm) | set(va))
         rows = []
@@ -199,7 +187,7 @@ def simpler_md(df: pd.DataFrame, records: list[dict]) -> str:
             rows.append(row)
         body = markdown_table(["agent", "suite", "task", "visual matching success",
                                "visual matching grasp", "variant aggregation success",
-                               "variant aggregation grasp"], rows) + _few_note({**vm, **fac})
+                               "variant aggregation grasp"], rows) + few_note({**vm, **fac})
         if any(c["few"] for c in fac.values()):
             body += " A variant aggregation cell is marked when one of its factors is."
         if fac:
@@ -211,7 +199,7 @@ def simpler_md(df: pd.DataFrame, records: list[dict]) -> str:
              "scene. Variant aggregation is SimplerEnv's: the success over each factor's "
              "levels, then the mean over factors (k = factors with records; n = episodes). "
              + CELL_NOTE)
-    return _page("SimplerEnv-style", intro, body, records)
+    return page("SimplerEnv-style", intro, body, records)
 
 
 def _factor_mean(fac: dict[tuple, pd.Series]) -> dict[tuple, tuple[str, str]]:
@@ -229,72 +217,19 @@ def _factor_mean(fac: dict[tuple, pd.Series]) -> dict[tuple, tuple[str, str]]:
     return out
 
 
-def ablations_md(df: pd.DataFrame, records: list[dict]) -> str:
-    df = df[df["agent"].isin(list(ABLATIONS))] if len(df) else df
-    suites = sorted(df["suite"].unique()) if len(df) else list(LIBERO_SUITES)
-    cells = _cells(df, ["agent", "suite"])
-
-    def rows(fmt: Callable[[pd.Series], str]) -> list[list[str]]:
-        return [[f"{label} (`{a}`)", *[fmt(cells[(a, s)]) if (a, s) in cells else NOT_RUN
-                                       for s in suites]] for a, label in ABLATIONS.items()]
-
-    body = (markdown_table(["variant", *suites], rows(format_cell)) + _few_note(cells)
-            + "\n\n### Grasp (partial success)\n\nThe share of the same episodes in which "
-            "the target object was grasped at some step.\n\n"
-            + markdown_table(["variant", *suites], rows(format_grasp)))
-    intro = ("FlowVLA ablations (paper Q4): the full model against no visual CoT, no flow "
-             "loss, and the grouped sequence, trained on the same data. " + CELL_NOTE)
-    return _page("Ablations", intro, body, records)
-
-
-def _seed_cell(g: pd.DataFrame) -> str:
-    seed = g["train_seed"].map(str)  # astype(str) would turn None into NaN, a dropped key
-    per_seed = g.groupby(seed)["value"].mean()
-    n = int(g.groupby(seed)["n"].max().sum())
-    if len(per_seed) > 1:
-        return f"{per_seed.mean():.3f} ± {per_seed.std(ddof=1):.3f} ({len(per_seed)} seeds) n={n}"
-    return f"{per_seed.iloc[0]:.3f} n={n}"
-
-
-def world_model_md(wm: pd.DataFrame, records: list[dict]) -> str:
-    suites = sorted(wm["suite"].unique()) if len(wm) else ["libero_long"]
-    last = int(wm["horizon"].max()) if len(wm) else 5
-    cols = [(m, h) for m in WORLD_MODEL_METRICS for h in (1, last)]
-    rows = []
-    for s in suites:
-        for a, label in WORLD_MODEL_AGENTS.items():
-            row = [s, label]
-            for m, h in cols:
-                g = wm[(wm["suite"] == s) & (wm["agent"] == a) & (wm["metric"] == m)
-                       & (wm["horizon"] == h)] if len(wm) else wm
-                row.append(_seed_cell(g) if len(g) else NOT_RUN)
-            rows.append(row)
-    header = [f"{WORLD_MODEL_METRICS[m]} h={h}" for m, h in cols]
-    body = markdown_table(["suite", "model", *header], rows)
-    intro = ("World-model quality (paper Q2): open-loop rollouts from a real first keyframe of "
-             "held-out demos. Flow end-point error against the exact simulator flow (native "
-             "resolution; no CoT predicts no flow, so its flow is DIS between its predicted "
-             "frames), next-frame PSNR and SSIM at the tokenizer's resolution, one keyframe "
-             f"ahead (h=1) and {last} ahead (the drift). n is the number of rollouts. No "
-             "flow loss still emits flow tokens, which its training never scored; the grouped "
-             "sequence has no per-step v_t -> f_t -> v_{t+1} order to roll out, so it has no "
-             "row.")
-    return _page("World model", intro, body, records)
-
-
 def metaworld_md(df: pd.DataFrame, records: list[dict]) -> str:
     df = df[df["suite"].map(is_metaworld)] if len(df) else df
     if not len(df):
         body = f"{NOT_RUN}: no Meta-World records yet."
     else:
-        cells = _cells(df, ["agent", "suite"])
+        cells = cells_by(df, ["agent", "suite"])
         body = markdown_table(["agent", "suite", "success"],
                               [[*k, format_cell(c)] for k, c in sorted(cells.items())])
-        tcells = _cells(df, ["agent", "suite", "task"])
-        body += _few_note(cells) + "\n\n### Per task\n\n" + markdown_table(
+        tcells = cells_by(df, ["agent", "suite", "task"])
+        body += few_note(cells) + "\n\n### Per task\n\n" + markdown_table(
             ["agent", "suite", "task", "success"],
-            [[*k, format_cell(c)] for k, c in sorted(tcells.items())]) + _few_note(tcells)
-    return _page("Meta-World", "Meta-World tasks. " + CELL_NOTE, body, records)
+            [[*k, format_cell(c)] for k, c in sorted(tcells.items())]) + few_note(tcells)
+    return page("Meta-World", "Meta-World tasks. " + CELL_NOTE, body, records)
 
 
 # ------------------------------------------------------------------ build and check
@@ -321,13 +256,28 @@ def _selected(records: list[dict], keep: Callable[[dict], bool]) -> list[dict]:
     return [r for r in records if keep(r)]
 
 
-def _is_convergence(record: dict[str, Any]) -> bool:
-    return record.get("sweep") == convergence.SWEEP
+@dataclass(frozen=True)
+class Pages:
+    """Pages a layer above adds to the leaderboard (``experiments.pages``: the paper's).
+
+    ``text(records, df, episodes)`` gets all records and the generic tables' episode
+    records (``df``: as a frame) and returns file name -> text; ``images(records)`` file
+    name -> bytes, written by ``build`` only (``check`` compares text). ``claims(record)``
+    marks the records only these pages count, which the generic tables leave out (e.g.
+    evaluations of intermediate checkpoints)."""
+
+    text: Callable[[list[dict], pd.DataFrame, list[dict]], dict[str, str]]
+    images: Callable[[list[dict]], dict[str, bytes]] = lambda records: {}
+    claims: Callable[[dict], bool] = lambda record: False
+
+
+def _unclaimed(records: list[dict], extra: Sequence[Pages]) -> list[dict]:
+    return [r for r in records if not any(p.claims(r) for p in extra)]
 
 
 def _episodes(records: list[dict]) -> tuple[list[dict], pd.DataFrame]:
     episodes = [{**r, "agent": row_agent(r)} for r in records
-                if r.get("kind", "episode") == "episode" and not _is_convergence(r)]
+                if r.get("kind", "episode") == "episode"]
     df = records_frame(episodes) if episodes else pd.DataFrame(
         columns=["agent", "suite", "task", "variant", "factor", "train_seed", "success"])
     return episodes, df
@@ -344,19 +294,12 @@ def readme_text(readme: Path, records: list[dict]) -> str | None:
     return f"{head}{start}\n{libero_summary(_episodes(records)[1])}\n{end}{tail}"
 
 
-def render(records: list[dict]) -> dict[str, str]:
-    """File name -> content, for every generated text file."""
-    conv = [r for r in records if _is_convergence(r)]
-    wm_records = [r for r in records if r.get("kind") == "world_model"]
-    episodes, df = _episodes(records)
-    wm = pd.DataFrame.from_records(wm_records) if wm_records else pd.DataFrame(
-        columns=["agent", "suite", "metric", "horizon", "value", "n", "train_seed"])
+def render(records: list[dict], extra: Sequence[Pages] = ()) -> dict[str, str]:
+    """File name -> content, for every generated text file (``extra``'s pages too)."""
+    episodes, df = _episodes(_unclaimed(records, extra))
     out = {
         "libero.md": libero_md(df, _selected(episodes, lambda r: r["suite"] in LIBERO_SUITES)),
         "simpler.md": simpler_md(df, _selected(episodes, lambda r: is_simpler(r["suite"]))),
-        "ablations.md": ablations_md(df, _selected(episodes,
-                                                   lambda r: r["agent"] in ABLATIONS)),
-        "world_model.md": world_model_md(wm, wm_records),
         "metaworld.md": metaworld_md(df, _selected(episodes,
                                                    lambda r: is_metaworld(r["suite"]))),
     }
@@ -367,39 +310,36 @@ def render(records: list[dict]) -> dict[str, str]:
     else:
         csv = ",".join(by) + "\n"
     out["episodes.csv"] = csv
-    out["convergence.md"], out["convergence.csv"] = convergence.page(
-        conv, HEADER, provenance_section(conv))
+    for pages in extra:
+        out.update(pages.text(records, df, episodes))
     return out
 
 
-def _outputs(root: Path, records: list[dict]) -> dict[Path, str]:
+def _outputs(root: Path, records: list[dict], extra: Sequence[Pages]) -> dict[Path, str]:
     """Every generated text file, and the README beside ``root`` when it has a results block."""
-    outputs = {root / name: text for name, text in render(records).items()}
-    readme = readme_text(root.parent / "README.md", records)
+    outputs = {root / name: text for name, text in render(records, extra).items()}
+    readme = readme_text(root.parent / "README.md", _unclaimed(records, extra))
     if readme is not None:
         outputs[root.parent / "README.md"] = readme
     return outputs
 
 
-def build(root: Path) -> list[Path]:
+def build(root: Path, extra: Sequence[Pages] = ()) -> list[Path]:
     records, problems = load_results(root)
     if problems:
         raise ValueError("; ".join(problems))
     written = []
-    for path, text in _outputs(root, records).items():
+    for path, text in _outputs(root, records, extra).items():
         path.write_text(text)
         written.append(path)
-    conv = [r for r in records if _is_convergence(r)]
-    if conv:
-        suites = ", ".join(sorted({r["suite"] for r in conv}))
-        path = root / "convergence.png"
-        path.write_bytes(convergence.plot(convergence.curves(conv),
-                                          f"{suites}: stage-2 step (paper Q3)"))
-        written.append(path)
+    for pages in extra:
+        for name, data in pages.images(records).items():
+            (root / name).write_bytes(data)
+            written.append(root / name)
     return written
 
 
-def check(root: Path) -> list[str]:
+def check(root: Path, extra: Sequence[Pages] = ()) -> list[str]:
     """Problems (empty when the leaderboard is what its records produce)."""
     records, problems = load_results(root)
     for r in records:
@@ -413,7 +353,7 @@ def check(root: Path) -> list[str]:
                 problems.append(f"{where}: episode record lacks {', '.join(absent)}")
     if problems:
         return problems
-    for path, text in _outputs(root, records).items():
+    for path, text in _outputs(root, records, extra).items():
         if not path.exists():
             problems.append(f"{path} is missing; run `flowvla-bench leaderboard build`")
             continue

@@ -1,5 +1,5 @@
 """What the sweep scripts (``scripts/*_sweep.py``) share: a budget, cells that resume, and
-evaluation records with provenance (the convergence analysis is ``harness/convergence.py``).
+evaluation records with provenance (the convergence analysis is ``experiments/convergence.py``).
 
 A sweep is a grid of cells (mode x training seed x data fraction). A cell trains stage 1,
 then stage 2, with ``flowvla_bench.models.flowvla.train.train`` (which resumes from its own
@@ -336,8 +336,9 @@ def write_text(path: Path, text: str | bytes) -> None:
 def publish(results: Path, board: Path) -> list[Path]:
     """Copy the sweep's record files into ``board/results/`` (whole files, replacing those of
     the same name, so publishing twice changes nothing) and rebuild the leaderboard."""
+    from flowvla_bench.experiments.pages import PAPER_PAGES
     from flowvla_bench.harness.leaderboard import build
 
     for src in sorted(Path(results).glob("*.jsonl")):
         write_text(Path(board) / "results" / src.name, src.read_bytes())
-    return build(Path(board))
+    return build(Path(board), (PAPER_PAGES,))

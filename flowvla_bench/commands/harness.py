@@ -146,14 +146,15 @@ def cmd_agents(args) -> None:
 
 
 def cmd_leaderboard(args) -> None:
+    from flowvla_bench.experiments.pages import PAPER_PAGES
     from flowvla_bench.harness.leaderboard import build, check
 
     root = Path(args.root)
     if args.action == "build":
-        for path in build(root):
+        for path in build(root, (PAPER_PAGES,)):
             print(f"wrote {path}")
     else:
-        problems = check(root)
+        problems = check(root, (PAPER_PAGES,))
         if problems:
             print("leaderboard check failed:\n  " + "\n  ".join(problems), file=sys.stderr)
             raise SystemExit(1)
