@@ -30,7 +30,7 @@ import logging
 from pathlib import Path
 
 from flowvla_bench.cli import exit_on_bad_input
-from flowvla_bench.envs.variants import PROTOCOLS, protocols_variants
+from flowvla_bench.envs.protocols import PROTOCOLS, protocols_variants
 from flowvla_bench.experiments import sweeps
 from flowvla_bench.harness.leaderboard import LIBERO_SUITES
 
@@ -45,7 +45,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds")
     p.add_argument("--modes", nargs="+", default=["full", "no_cot"], choices=MODES)
     p.add_argument("--protocols", nargs="+", default=["visual_matching"], choices=PROTOCOLS,
-                   help="evaluation protocols (envs/variants.py): the default scene, and/or "
+                   help="evaluation protocols (envs/protocols.py): the default scene, and/or "
                         "every level of every variant factor")
     p.add_argument("--publish", metavar="LEADERBOARD",
                    help="also copy the records into LEADERBOARD/results and rebuild it")

@@ -7,17 +7,12 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import flowvla_bench  # noqa: F401  (registers the ids)
+from flowvla_bench.envs.distractors import distractor_names
+from flowvla_bench.envs.protocols import PROTOCOLS, aggregate_success, protocol_variants
 from flowvla_bench.envs.registration import register_variant_envs, variant_id
 from flowvla_bench.envs.suites import SUITES
 from flowvla_bench.envs.task_env import TaskSuiteEnv
-from flowvla_bench.envs.variants import (
-    FACTORS,
-    PROTOCOLS,
-    aggregate_success,
-    distractor_names,
-    parse_variant,
-    protocol_variants,
-)
+from flowvla_bench.envs.variants import FACTORS, parse_variant
 
 VARIANT_IDS = register_variant_envs()
 LOOK_LEVELS = [f"{f}={lv}" for f, levels in FACTORS.items() for lv in levels

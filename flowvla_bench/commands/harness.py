@@ -9,7 +9,7 @@ import shlex
 import sys
 from pathlib import Path
 
-PROTOCOLS = ("visual_matching", "variant_aggregation")  # as in envs/variants.py
+from flowvla_bench.envs.protocols import PROTOCOLS
 
 
 def _task_list(arg: str | None, suite) -> list[int]:
@@ -20,14 +20,14 @@ def _task_list(arg: str | None, suite) -> list[int]:
 
 
 def _variants(args, suite) -> list[str | None]:
-    """``--variant`` as given, or a protocol's variants (``envs/variants.py``); None is the
+    """``--variant`` as given, or a protocol's variants (``envs/protocols.py``); None is the
     default scene."""
     if args.variant and args.protocol:
         raise ValueError("give --variant or --protocol, not both")
     if args.variant:
         return list(args.variant)
     if args.protocol:
-        from flowvla_bench.envs.variants import protocols_variants
+        from flowvla_bench.envs.protocols import protocols_variants
 
         return protocols_variants([args.protocol])
     return [None]
@@ -173,7 +173,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "with stride 3 spread over a Simpler-style task's 24 grid episodes")
     p.add_argument("--variant", action="append",
                    help="a domain-shift variant, e.g. lighting=darker (repeatable)")
-    p.add_argument("--protocol", choices=PROTOCOLS,
+    p.add_argument("--protocol", choices=list(PROTOCOLS),
                    help="visual_matching: the default scene; variant_aggregation: every "
                         "variant the suite declares")
     p.add_argument("--workers", type=int, default=1, help="worker processes (or Ray actors)")

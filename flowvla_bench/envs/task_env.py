@@ -13,6 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from flowvla_bench.envs import variants
 from flowvla_bench.envs.cameras import CAMERA_NAMES, check_camera_size, check_cameras
+from flowvla_bench.envs.distractors import place_distractors_on, with_distractors
 from flowvla_bench.envs.suites import INIT_STATES_PER_TASK, Suite, bddl_file_suite, get_suite
 from flowvla_bench.sim.bddl import load_bddl
 from flowvla_bench.sim.episode_metrics import EpisodeMetrics
@@ -124,7 +125,7 @@ class TaskSuiteEnv(gym.Env):
             finally:
                 base.close()
         self.scene = BDDLScene(task if distractors is None
-                               else variants.with_distractors(task, distractors))
+                               else with_distractors(task, distractors))
         if distractors is None:
             self._base_states[index] = load_init_states(self.suite.init_states_file(index),
                                                         self.scene)
@@ -200,7 +201,7 @@ class TaskSuiteEnv(gym.Env):
         if variant.level("distractors") is None:
             self.scene.sim.set_state_from_flattened(self.init_states[int(state)])
         else:
-            variants.place_distractors_on(self.scene, self.init_states[int(state)],
+            place_distractors_on(self.scene, self.init_states[int(state)],
                                           (index, int(state)))
         self.scene.sim.forward()
         self.looks.apply(variant)
