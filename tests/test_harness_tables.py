@@ -7,6 +7,8 @@ import pytest
 
 from flowvla_bench.harness.tables import (
     FEW,
+    paired_markdown,
+    paired_table,
     success_table,
     to_csv_frame,
     to_markdown,
@@ -110,3 +112,61 @@ def test_grouping_by_variant_factor():
 def test_unknown_grouping_column_is_a_clear_error():
     with pytest.raises(ValueError, match="valid: agent, suite, task_index, task"):
         success_table(_records("a", "s", [1]), by=["agent", "colour"])
+
+
+def paired_records(successes, agent, seed=0, **kw):
+    return [{"kind": "episode", "agent": agent, "suite": "libero_spatial", "task_index": t,
+             "task": f"t{t}", "trial": i, "init_state": i, "seed": i, "variant": None,
+             "success": bool(ok), "train_seed": seed, **kw}
+            for t, row in enumerate(successes) for i, ok in enumerate(row)]
+
+
+def test_paired_difference_counts_discordant_states_and_matches_mcnemar():
+    from scipy.stats import binomtest
+
+    from flowvla_bench.stats import paired_difference
+
+    rng = np.random.default_rng(0)
+    a = (rng.random(200) < 0.5).astype(float)
+    b = np.where(rng.random(200) < 0.3, 1.0, a)  # B = A, plus successes on some states
+    r = paired_difference(a, b)
+    only_b, only_a = int(((b == 1) & (a == 0)).sum()), int(((a == 1) & (b == 0)).sum())
+    assert (r.b_better, r.a_better, r.n) == (only_b, only_a, 200) and only_a == 0
+    assert r.diff == pytest.approx(b.mean() - a.mean())
+    assert r.p_value == pytest.approx(binomtest(only_b, only_b + only_a).pvalue)  # McNemar
+    assert r.ci_low < r.diff < r.ci_high and r.ci_low > 0, "B is better on every state it differs"
+    assert paired_difference(a, b) == r, "seeded: the same records give the same interval"
+    same = paired_difference(a, a)
+    assert (same.diff, same.ci_low, same.ci_high, same.p_value) == (0.0, 0.0, 0.0, 1.0)
+    with pytest.raises(ValueError, match="equal-length"):
+        paired_difference(a, b[:10])
+
+
+def test_paired_table_pairs_by_state_averages_seeds_and_refuses_disjoint_states():
+    a = paired_records([[1, 0, 0, 1], [0, 0, 1, 1]], "bc")
+    b = (paired_records([[1, 1, 0, 1], [1, 0, 1, 1]], "bc5", seed=0)
+         + paired_records([[1, 1, 1, 1], [0, 0, 1, 1]], "bc5", seed=1))
+    ((key, r),) = paired_table(a, b)
+    assert key == ("libero_spatial",) and r.n == 8
+    assert r.b == pytest.approx(np.mean([1, 1, .5, 1, .5, 0, 1, 1])), "seeds averaged per state"
+    assert (r.b_better, r.a_better) == (3, 0)
+    per_task = paired_table(a, b, by=("suite", "task_index"))
+    assert [k for k, _ in per_task] == [("libero_spatial", 0), ("libero_spatial", 1)]
+    text = paired_markdown(per_task, ("suite", "task_index"), ("bc", "bc5"))
+    assert "| libero_spatial | 0 | 4 | 50.0% | 87.5% | +37.5 [" in text
+    other = [{**r, "init_state": r["init_state"] + 10} for r in b]
+    with pytest.raises(ValueError, match="share no"):
+        paired_table(a, other)
+
+
+def test_compare_command_prints_the_paired_table(tmp_path, capsys):
+    import json
+
+    from flowvla_bench.cli import main
+
+    for name, rows in (("a", [[1, 0, 0, 1]]), ("b", [[1, 1, 1, 1]])):
+        (tmp_path / f"{name}.jsonl").write_text("".join(
+            json.dumps(r) + "\n" for r in paired_records(rows, name)))
+    main(["compare", str(tmp_path / "a.jsonl"), str(tmp_path / "b.jsonl"), "--names", "x,y"])
+    out = capsys.readouterr().out
+    assert "| libero_spatial | 4 | 50.0% | 100.0% | +50.0 [" in out and "y − x" in out

@@ -161,6 +161,24 @@ def cmd_leaderboard(args) -> None:
         print(f"leaderboard check passed ({root})")
 
 
+def cmd_compare(args) -> None:
+    from flowvla_bench.harness.results import load_records
+    from flowvla_bench.harness.tables import paired_markdown, paired_table
+
+    sides = []
+    for pattern in (args.a, args.b):
+        paths = sorted(glob.glob(pattern) or [pattern])
+        missing = [p for p in paths if not os.path.isfile(p)]
+        if missing:
+            raise ValueError(f"no such results file(s): {', '.join(missing)}")
+        sides.append(load_records(paths))
+    by = ["suite"] + [c.strip() for c in (args.by or "").split(",") if c.strip()]
+    names = (args.names or "A,B").split(",")
+    if len(names) != 2:
+        raise ValueError(f"--names takes two comma-separated names, got {args.names!r}")
+    print(paired_markdown(paired_table(*sides, by=by), by, (names[0], names[1])))
+
+
 def add_commands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="evaluate an agent on a suite (parallel, resumable)")
     p.add_argument("--agent", required=True, help="agent name (agents/<name>.toml) or a spec path")
@@ -225,6 +243,14 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--min-episodes", type=int, default=20,
                    help="cells with fewer episodes per seed are marked")
     p.set_defaults(func=cmd_table)
+
+    p = sub.add_parser("compare", help="B against A on the same initial states: paired "
+                       "difference, bootstrap 95%% CI, sign test")
+    p.add_argument("a", help="JSONL records of A (a glob allowed; quote it)")
+    p.add_argument("b", help="JSONL records of B")
+    p.add_argument("--by", help="extra grouping: task_index or task (comma-separated)")
+    p.add_argument("--names", help="the two columns' names, e.g. execute10,execute5")
+    p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("agents", help="list the built-in agent specs")
     p.set_defaults(func=cmd_agents)

@@ -14,7 +14,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from flowvla_bench.stats import wilson_interval  # re-exported
+from flowvla_bench.stats import (
+    PairedDifference,
+    paired_difference,
+    wilson_interval,  # re-exported
+)
 
 MIN_EPISODES = 20  # per seed; fewer and the cell is marked FEW
 FEW = "†"
@@ -140,3 +144,36 @@ def to_csv_frame(cells: pd.DataFrame, per_seed: pd.DataFrame, by: Sequence[str])
     frames = [f for f in (seeds, multi) if len(f)]
     return pd.concat(frames, ignore_index=True).reindex(columns=cols).sort_values(
         list(by) + ["row"], kind="stable").reset_index(drop=True)
+
+
+STATE_KEY = ["suite", "task_index", "init_state", "variant"]
+
+
+def paired_table(a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]],
+                 by: Sequence[str] = ("suite",)) -> list[tuple[tuple, PairedDifference]]:
+    """B against A, per group of ``by``, on the (suite, task, initial state, variant) that
+    both have episodes of; each side's success at a state is its mean over its episodes
+    there (several training seeds). Groups with no shared state are left out."""
+    frames = []
+    for side, records in (("a", a), ("b", b)):
+        df = records_frame(records)
+        df["init_state"] = df.get("init_state", df["trial"]).fillna(df["trial"]).astype(int)
+        frames.append(df.groupby(list(dict.fromkeys([*STATE_KEY, *by])), dropna=False)[
+            "success"].mean().rename(side))
+    joined = pd.concat(frames, axis=1, join="inner").reset_index()
+    if joined.empty:
+        raise ValueError("the two sets of records share no (suite, task, initial state, "
+                         "variant): a paired comparison needs both agents on the same states")
+    return [(key if isinstance(key, tuple) else (key,), paired_difference(g["a"], g["b"]))
+            for key, g in joined.groupby(list(by), sort=True)]
+
+
+def paired_markdown(rows: list[tuple[tuple, PairedDifference]], by: Sequence[str],
+                    names: tuple[str, str]) -> str:
+    a, b = names
+    header = [*by, "states", a, b, f"{b} − {a} (95% paired CI)", f"{b} better",
+              f"{a} better", "p (sign test)"]
+    body = [[*map(str, key), str(r.n), f"{100 * r.a:.1f}%", f"{100 * r.b:.1f}%",
+             f"{100 * r.diff:+.1f} [{100 * r.ci_low:+.1f}, {100 * r.ci_high:+.1f}]",
+             str(r.b_better), str(r.a_better), f"{r.p_value:.3g}"] for key, r in rows]
+    return markdown_table(header, body)
