@@ -137,7 +137,8 @@ class ExactFlow:
         suite = get_suite(args["suite"])
         self.scene = BDDLScene(load_bddl(suite.task_files[args["task_index"]]))
         size = args["env_kwargs"]["camera_heights"]
-        render = {k: args["env_kwargs"].get(k, v) for k, v in RENDER_DEFAULTS.items()}
+        render = {k: args["env_kwargs"].get(k, v) for k, v in RENDER_DEFAULTS.items()
+                  if k != "camera_size"}  # the size is ``size``, from robomimic's keys
         self.renderer = SceneRenderer(self.scene.mj_model, self.scene.mj_data, size, size,
                                       **render)
 
