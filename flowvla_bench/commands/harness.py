@@ -1,4 +1,5 @@
-"""CLI commands of the harness: ``run``, ``serve``, ``table``, ``agents`` and ``leaderboard``."""
+"""CLI commands of the harness: ``run``, ``serve``, ``table``, ``compare``, ``agents`` and
+``leaderboard``."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from flowvla_bench.envs.protocols import PROTOCOLS
+from flowvla_bench.envs.protocols import PROTOCOLS, protocols_variants
 
 
 def _task_list(arg: str | None, suite) -> list[int]:
@@ -27,8 +28,6 @@ def _variants(args, suite) -> list[str | None]:
     if args.variant:
         return list(args.variant)
     if args.protocol:
-        from flowvla_bench.envs.protocols import protocols_variants
-
         return protocols_variants([args.protocol])
     return [None]
 
