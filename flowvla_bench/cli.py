@@ -15,16 +15,6 @@ COMMAND_MODULES: tuple[str, ...] = tuple(
     for name in ("harness", "data", "metaworld", "tokenizers", "flowvla", "baselines"))
 
 
-def _tasks(arg: str | None, n: int) -> list[int]:
-    if arg is None:
-        return list(range(n))
-    tasks = [int(t) for t in arg.split(",")]
-    bad = [t for t in tasks if not 0 <= t < n]
-    if bad:
-        raise SystemExit(f"error: --tasks {bad} out of range; valid 0..{n - 1}")
-    return tasks
-
-
 def cmd_init_states(args) -> None:
     from tqdm import tqdm
 
@@ -36,7 +26,7 @@ def cmd_init_states(args) -> None:
 
     suite = get_suite(args.suite)
     n = suite.init_states_per_task
-    for t in tqdm(_tasks(args.tasks, len(suite.task_files)), desc=f"init states {suite.name}"):
+    for t in tqdm(suite.task_list(args.tasks), desc=f"init states {suite.name}"):
         scene = BDDLScene(load_bddl(suite.task_files[t]))
         try:
             if suite.episode_grid:  # fixed grid: nothing is sampled or rejected
@@ -47,21 +37,6 @@ def cmd_init_states(args) -> None:
         finally:
             scene.close()
         tqdm.write(f"T{t:02d} {suite.task_names[t]}: {len(states)} states, {rejected} rejected")
-
-
-def cmd_expert(args) -> None:
-    from flowvla_bench.envs.suites import get_suite
-    from flowvla_bench.experts.evaluate import evaluate_experts, report
-
-    suite = get_suite(args.suite)
-    tasks = _tasks(args.tasks, len(suite.task_files))
-    trials = suite.init_states_per_task if args.trials is None else args.trials
-    if not 1 <= trials <= suite.init_states_per_task:
-        raise SystemExit(f"error: --trials must be in 1..{suite.init_states_per_task} for "
-                         f"{suite.name}, got {trials}")
-    results = evaluate_experts(suite.name, tasks, trials, args.workers)
-    report(results, f"Scripted expert on {suite.name}, init states 0..{trials - 1} per task",
-           args.out)
 
 
 def exit_on_bad_input(run: Callable[[], None]) -> None:
@@ -90,15 +65,6 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--tasks", help="comma-separated task indices (default: all)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_init_states)
-
-    p = sub.add_parser("expert", help="measure the scripted experts over the init states")
-    p.add_argument("--suite", required=True)
-    p.add_argument("--tasks", help="comma-separated task indices (default: all)")
-    p.add_argument("--trials", type=int,
-                   help="init states per task (default and max: the suite's, 50 or 24)")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    p.add_argument("--out", help="write one JSON record per episode here")
-    p.set_defaults(func=cmd_expert)
 
     for module in COMMAND_MODULES:
         importlib.import_module(module).add_commands(sub)

@@ -45,3 +45,20 @@ def fresh_python():
             pytest.fail(f"hung for {timeout} s (killed); stdout:\n{out}\nstderr:\n{err[-3000:]}")
         return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
     return run
+
+
+@pytest.fixture(scope="session")
+def scripted_episodes():
+    """``run(suite, task, states)``: the scripted expert's episodes from those fixed states,
+    through the harness's own episode loop (in this process), as ``flowvla-bench expert``."""
+    from flowvla_bench.harness.agent import load_spec
+    from flowvla_bench.harness.episode import EpisodeJob
+    from flowvla_bench.harness.runner import EpisodeWorker
+
+    def run(suite: str, task: int, states: list[int]):
+        worker, limit = EpisodeWorker(load_spec("scripted"), 1), get_suite(suite).step_limit()
+        try:
+            return [worker.run(EpisodeJob(suite, task, s, None, s, limit)) for s in states]
+        finally:
+            worker.close()
+    return run

@@ -3,34 +3,17 @@
 import numpy as np
 import pytest
 
-from flowvla_bench.experts.evaluate import run_expert_episodes, success_table, wilson
 from flowvla_bench.experts.scripted import FINGERS_STILL, RAMP_STEPS, ScriptedExpert
 from flowvla_bench.sim.bddl import Fact
 from flowvla_bench.sim.init_states import load_init_states
 
 
 @pytest.mark.parametrize("index", range(10))
-def test_expert_solves_first_states(index):
-    results = run_expert_episodes("libero_spatial", index, [0, 1])
-    failed = [r for r in results if not r["success"]]
+def test_expert_solves_first_states(scripted_episodes, index):
+    results = scripted_episodes("libero_spatial", index, [0, 1])
+    failed = [r for r in results if not r.success]
     assert not failed, f"expert failed: {failed}"
-    assert all(r["steps"] < 220 for r in results)
-
-
-def test_wilson_interval_known_values():
-    lo, hi = wilson(8, 10)
-    assert abs(lo - 0.4902) < 1e-3 and abs(hi - 0.9433) < 1e-3
-    lo, hi = wilson(0, 50)
-    assert lo == 0.0 and abs(hi - 0.0713) < 1e-3
-
-
-def test_success_table_lists_tasks_and_total():
-    rows = [dict(task_index=0, task="a", success=True, steps=100),
-            dict(task_index=0, task="a", success=False, steps=220),
-            dict(task_index=1, task="b", success=True, steps=90)]
-    table = success_table(rows)
-    assert "| T00 a | 50% |" in table and "| T01 b | 100% |" in table
-    assert "**66.7%**" in table
+    assert all(r.steps < 220 for r in results)
 
 
 @pytest.mark.parametrize("obj", ["cookie_box_1", "ramekin_1", "akita_black_bowl_2", "plate_1"])
@@ -57,9 +40,9 @@ def test_every_object_is_graspable(drawer_scene, spatial, drawer_index, obj):
 # the first (T08/15), the open fingers wedging the basket's wall (T01/8), no room left for
 # the butter (T01/18).
 @pytest.mark.parametrize(("task", "state"), [(8, 1), (8, 11), (8, 15), (1, 8), (1, 18)])
-def test_long_expert_solves_formerly_failing_states(task, state):
-    (result,) = run_expert_episodes("libero_long", task, [state])
-    assert result["success"], result
+def test_long_expert_solves_formerly_failing_states(scripted_episodes, task, state):
+    (result,) = scripted_episodes("libero_long", task, [state])
+    assert result.success, result
 
 
 def _phase_trace(version: int) -> list[tuple[str, np.ndarray, float]]:

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from flowvla_bench.envs.task_env import TaskSuiteEnv
-from flowvla_bench.experts.evaluate import run_expert_episodes
 from flowvla_bench.sim.init_states import HOLD
 from flowvla_bench.sim.objects import CATEGORIES, object_info
 from flowvla_bench.sim.objects.groceries import CATEGORIES as GROCERY_CATEGORIES
@@ -117,8 +116,8 @@ def test_in_basket_holds_only_when_the_item_rests_inside(soup_env):
 
 
 @pytest.mark.parametrize("index", [3, 7])  # a bottle and a carton
-def test_expert_puts_item_in_basket(index):
-    results = run_expert_episodes("libero_object", index, [0, 1])
-    failed = [r for r in results if not r["success"]]
+def test_expert_puts_item_in_basket(scripted_episodes, index):
+    results = scripted_episodes("libero_object", index, [0, 1])
+    failed = [r for r in results if not r.success]
     assert not failed, f"expert failed: {failed}"
-    assert all(r["steps"] < 280 for r in results)
+    assert all(r.steps < 280 for r in results)

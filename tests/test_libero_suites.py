@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from flowvla_bench.envs.suites import get_suite
-from flowvla_bench.experts.evaluate import run_expert_episodes
 from flowvla_bench.experts.scripted import ScriptedExpert
 from flowvla_bench.sim.bddl import load_bddl
 from flowvla_bench.sim.init_states import load_init_states
@@ -89,18 +88,18 @@ def test_multi_part_goal_succeeds_only_when_every_part_holds():
 
 @pytest.mark.parametrize("suite,task", [("libero_goal", 7), ("libero_goal", 9),
                                         ("libero_long", 0), ("libero_long", 4)])
-def test_expert_smoke(suite, task):
-    results = run_expert_episodes(suite, task, [0])
-    assert all(r["success"] for r in results), results
-    assert all(r["steps"] < get_suite(suite).max_episode_steps for r in results)
+def test_expert_smoke(scripted_episodes, suite, task):
+    results = scripted_episodes(suite, task, [0])
+    assert all(r.success for r in results), results
+    assert all(r.steps < get_suite(suite).max_episode_steps for r in results)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("suite", ["libero_object", "libero_goal", "libero_long"])
-def test_expert_smoke_every_task(suite):
+def test_expert_smoke_every_task(scripted_episodes, suite):
     s = get_suite(suite)
-    failed = [r for t in range(len(s.task_files)) for r in run_expert_episodes(suite, t, [0, 1])
-              if not r["success"]]
+    failed = [r for t in range(len(s.task_files)) for r in scripted_episodes(suite, t, [0, 1])
+              if not r.success]
     assert not failed, failed
 
 

@@ -277,5 +277,8 @@ def test_grid_count_other_than_the_suites_is_a_clear_error(envs):
 def test_expert_cli_caps_trials_at_the_suites_episode_count(capsys):
     from flowvla_bench.cli import main
 
-    with pytest.raises(SystemExit, match=r"--trials must be in 1\.\.24 for simpler_stack_block"):
+    with pytest.raises(SystemExit) as exit_info:
         main(["expert", "--suite", "simpler_stack_block", "--trials", "25"])
+    assert exit_info.value.code == 2
+    assert "at most 24: simpler_stack_block has 24 fixed initial states), got 25" in \
+        capsys.readouterr().err

@@ -8,8 +8,10 @@ import sys
 from pathlib import Path
 
 
-def _task_list(arg: str | None) -> tuple[int, ...] | None:
-    return None if arg is None else tuple(int(t) for t in arg.split(","))
+def _tasks(args) -> tuple[int, ...] | None:
+    from flowvla_bench.envs.suites import get_suite
+
+    return None if args.tasks is None else tuple(get_suite(args.suite).task_list(args.tasks))
 
 
 def cmd_collect(args) -> None:
@@ -20,7 +22,7 @@ def cmd_collect(args) -> None:
                            first_state=args.first_state, out=args.out,
                            workers=args.workers, keyframe_every=args.keyframe_every,
                            all_frames=args.all_frames, camera_size=args.camera_size,
-                           tasks=_task_list(args.tasks), action_noise=args.action_noise,
+                           tasks=_tasks(args), action_noise=args.action_noise,
                            expert_version=args.expert_version)
     summaries = collect(config)
     prov = provenance()
@@ -102,7 +104,7 @@ def add_commands(sub) -> None:
                    help="store images every k steps (k = action chunk length)")
     p.add_argument("--all-frames", action="store_true", help="store images at every step")
     p.add_argument("--camera-size", type=int, default=128)
-    p.add_argument("--tasks", help="comma-separated task indices (default: all)")
+    p.add_argument("--tasks", help="comma-separated task indices or names (default: all)")
     p.add_argument("--action-noise", type=float, default=0.0,
                    help="DART: std of correlated noise added to the executed motion (the "
                         "demo keeps the expert's action); 0 = clean demos")

@@ -1,5 +1,5 @@
-"""CLI commands of the harness: ``run``, ``serve``, ``table``, ``compare``, ``agents`` and
-``leaderboard``."""
+"""CLI commands of the harness: ``run`` (and ``expert``, its scripted-agent form), ``serve``,
+``table``, ``compare``, ``agents`` and ``leaderboard``."""
 
 from __future__ import annotations
 
@@ -11,13 +11,6 @@ import sys
 from pathlib import Path
 
 from flowvla_bench.envs.protocols import PROTOCOLS, protocols_variants
-
-
-def _task_list(arg: str | None, suite) -> list[int]:
-    if arg is None:
-        return list(range(len(suite.task_names)))
-    return [suite.task_index(int(t) if t.strip().isdigit() else t.strip())
-            for t in arg.split(",")]
 
 
 def _variants(args, suite) -> list[str | None]:
@@ -45,14 +38,15 @@ def cmd_run(args) -> None:
     suite = get_suite(args.suite)
     spec = load_spec(args.agent, checkpoint=args.checkpoint, train_seed=args.train_seed)
     spec = with_settings(spec, args.set)
-    trial_states(args.trials, args.trial_stride,
-                 getattr(suite, "init_states_per_task", INIT_STATES_PER_TASK), suite.name)
+    per_task = getattr(suite, "init_states_per_task", INIT_STATES_PER_TASK)
+    trials = per_task if args.trials is None else args.trials
+    trial_states(trials, args.trial_stride, per_task, suite.name)
     if args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
     if args.max_steps is not None and args.max_steps < 1:
         raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
-    cfg = RunConfig(spec=spec, suite=suite.name, tasks=_task_list(args.tasks, suite),
-                    trials=args.trials, trial_stride=args.trial_stride,
+    cfg = RunConfig(spec=spec, suite=suite.name, tasks=suite.task_list(args.tasks),
+                    trials=trials, trial_stride=args.trial_stride,
                     variants=_variants(args, suite), workers=args.workers,
                     video_every=args.video_every, out=Path(args.out), seed=args.seed,
                     max_steps=args.max_steps, command=args.command or command_line(),
@@ -211,6 +205,19 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="override one of the spec's [settings], e.g. --set port=8000 (repeatable)")
     p.add_argument("--command", help=argparse.SUPPRESS)  # recorded instead of argv (sweeps)
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("expert", help="the scripted experts over a suite's fixed initial "
+                       "states: run --agent scripted, every state by default")
+    p.add_argument("--suite", required=True)
+    p.add_argument("--tasks", help="comma-separated task indices or names (default: all)")
+    p.add_argument("--trials", type=int,
+                   help="init states per task (default and max: the suite's, 50 or 24)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--out", default="results",
+                   help="a folder (records go to scripted_<suite>.jsonl) or a .jsonl file")
+    p.set_defaults(func=cmd_run, agent="scripted", checkpoint=None, train_seed=None, set=None,
+                   trial_stride=1, variant=None, protocol=None, backend="process",
+                   ray_address=None, video_every=0, seed=0, max_steps=None, command=None)
 
     p = sub.add_parser("serve", help="serve an agent over openpi's websocket policy protocol "
                                      "(clients: --agent remote, openpi_client)")

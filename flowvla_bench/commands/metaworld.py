@@ -6,6 +6,7 @@ import os
 import time
 import warnings
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
@@ -39,7 +40,8 @@ def run_metaworld_expert(task: str, init_states: list[int]) -> list[dict]:
                         policy.get_action(env.state_obs))
                     steps += 1
                     done = terminated or truncated
-            results.append({"suite": "metaworld", "task_index": list(TASKS).index(task),
+            results.append({"kind": "episode", "agent": "metaworld-scripted", "suite": "metaworld",
+                            "task_index": list(TASKS).index(task),
                             "task": task, "init_state": state, "success": bool(info["success"]),
                             "steps": steps, "wall_s": time.perf_counter() - start,
                             "failure_reason": info.get("failure_reason")})
@@ -72,12 +74,23 @@ def _tasks(arg: str) -> list[str]:
 
 
 def cmd_metaworld_experts(args) -> None:
+    import json
 
-    from flowvla_bench.experts.evaluate import report
+    from flowvla_bench.commands.harness import command_line
+    from flowvla_bench.harness.tables import success_table, to_markdown
+    from flowvla_bench.provenance import provenance
 
     results = evaluate_metaworld_experts(_tasks(args.tasks), args.episodes, args.workers)
-    report(results, f"Meta-World scripted policies, init states 0..{args.episodes - 1} per task",
-           args.out)
+    prov = provenance()
+    for r in results:
+        r.update(prov, command=command_line())
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text("".join(json.dumps(r) + "\n" for r in results))
+    print(f"\nMeta-World scripted policies, init states 0..{args.episodes - 1} per task "
+          f"(`{command_line()}`, flowvla-bench {prov['version']}, git {prov['git_sha']})\n")
+    for by in (["agent", "suite"], ["agent", "suite", "task"]):
+        print(to_markdown(success_table(results, by=by)[0], by) + "\n")
 
 
 def add_commands(subparsers) -> None:

@@ -74,6 +74,14 @@ class Suite:
         valid = "\n  ".join(f"{i}: {t}" for i, t in enumerate(self.task_names))
         raise ValueError(f"unknown task {task!r} in suite {self.name}; valid tasks:\n  {valid}")
 
+    def task_list(self, arg: str | None) -> list[int]:
+        """A ``--tasks`` value (comma-separated indices or names; None: every task) as
+        indices."""
+        if arg is None:
+            return list(range(len(self.task_files)))
+        return [self.task_index(int(t) if t.strip().isdigit() else t.strip())
+                for t in arg.split(",")]
+
     def init_states_file(self, index: int) -> Path:
         if self.files:  # never write beside a user's file: a cache keyed by the file's text
             text = self.task_files[index].read_bytes()
