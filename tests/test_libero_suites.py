@@ -167,3 +167,27 @@ def test_from_bddl_unknown_category_names_it_and_the_known_ones(tmp_path):
 def test_from_bddl_missing_file_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match="does not exist"):
         gym.make("FlowVLA/FromBDDL-v0", bddl_file=str(tmp_path / "nope.bddl"))
+
+
+def test_a_layout_that_cannot_place_an_object_is_a_rejected_try_that_names_it(tmp_path):
+    """robosuite's bare "Cannot place all objects" rejects that one candidate; when every try
+    fails, the error names the file, the object, its region and the reasons."""
+    from flowvla_bench.sim.bddl import load_bddl
+    from flowvla_bench.sim.init_states import MAX_TRIES, generate_init_states
+    from flowvla_bench.sim.scene import BDDLScene
+
+    path = tmp_path / "crowded.bddl"  # the plate's region is the bowl's: no room for both
+    path.write_text(LIBERO_STYLE.format(extra="cookies").replace(
+        "(-0.01 0.19 0.01 0.21)", "(-0.21 -0.01 -0.19 0.01)").replace(
+        "    (On cookies_1 kitchen_table_cabinet_init_region)\n", "").replace(
+        "    cookies_1 - cookies\n", ""))
+    scene = BDDLScene(load_bddl(path))
+    try:
+        with pytest.raises(RuntimeError) as err:
+            generate_init_states(scene, 1, seed=0)
+    finally:
+        scene.close()
+    assert str(path) in str(err.value)
+    assert f"no valid state 0 in {MAX_TRIES} tries (rejected: {MAX_TRIES}x" in str(err.value)
+    assert "no free spot for plate_1 (On main_table_plate_init_region) clear of " \
+        "['akita_black_bowl_1']" in str(err.value)

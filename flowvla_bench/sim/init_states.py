@@ -10,12 +10,13 @@ import hashlib
 import logging
 import os
 import tempfile
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
 from flowvla_bench.sim.predicates import holds
-from flowvla_bench.sim.scene import BDDLScene
+from flowvla_bench.sim.scene import BDDLScene, PlacementError
 
 logger = logging.getLogger(__name__)
 SETTLE_STEPS, CHECK_STEPS = 20, 10
@@ -61,21 +62,29 @@ def generate_init_states(scene: BDDLScene, n: int, seed: int) -> tuple[np.ndarra
     """Sample ``n`` valid states deterministically from ``seed``; returns (states, rejected)."""
     states, rejected = [], 0
     for i in range(n):
+        reasons: Counter[str] = Counter()
         for attempt in range(MAX_TRIES):
             scene.reset()
-            scene.sample_placement(np.random.default_rng([seed, i, attempt]))
-            for _ in range(SETTLE_STEPS):
-                scene.step(HOLD)
-            state = scene.sim.get_state().flatten()
-            why = _stable(scene)
+            try:
+                scene.sample_placement(np.random.default_rng([seed, i, attempt]))
+            except PlacementError as exc:
+                why = str(exc)
+            else:
+                for _ in range(SETTLE_STEPS):
+                    scene.step(HOLD)
+                state = scene.sim.get_state().flatten()
+                why = _stable(scene)
             if why is None:
                 state[0] = 0.0
                 states.append(state)
                 break
             rejected += 1
+            reasons[why] += 1
             logger.info("state %d attempt %d rejected: %s", i, attempt, why)
         else:
-            raise RuntimeError(f"{scene.task.path}: no valid state {i} in {MAX_TRIES} tries")
+            seen = "; ".join(f"{k}x {why}" for why, k in reasons.most_common(3))
+            raise RuntimeError(f"{scene.task.path}: no valid state {i} in {MAX_TRIES} tries "
+                               f"(rejected: {seen})")
     return np.stack(states), rejected
 
 

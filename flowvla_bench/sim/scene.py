@@ -15,6 +15,7 @@ from robosuite.controllers import load_composite_controller_config
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
 from robosuite.models.arenas import TableArena
 from robosuite.models.tasks import ManipulationTask
+from robosuite.utils.errors import RandomizationError
 from robosuite.utils.mjcf_utils import array_to_string
 from robosuite.utils.placement_samplers import UniformRandomSampler
 
@@ -28,6 +29,10 @@ CAMERAS = {"agentview": "agentview", "eye_in_hand": "robot0_eye_in_hand"}
 # LIBERO-like front view: across the table, looking back at the robot, from above.
 AGENTVIEW_POS = (0.5, 0.0, 1.8)
 AGENTVIEW_TARGET = (-0.2, 0.0, 0.8)
+
+
+class PlacementError(ValueError):
+    """One sampled layout could not place an object: a rejected candidate, not a fatal error."""
 
 
 @dataclass
@@ -281,7 +286,7 @@ class BDDLScene(ManipulationEnv):
                     if target not in placed:
                         continue
                     sampler = self._sampler(obj, (-0.005, 0.005), (-0.005, 0.005), rng)
-                    placed.update(sampler.sample(fixtures=placed, reference=target, on_top=True))
+                    placed.update(self._place(sampler, fact, placed, target))
                 else:
                     frame = self.region(target)
                     # table regions span their ranges; object regions jitter by 5 mm
@@ -290,14 +295,23 @@ class BDDLScene(ManipulationEnv):
                     spec = self.task.regions.get(target)
                     yaw = tuple(spec.yaw_rotation[0]) if spec and spec.yaw_rotation else None
                     sampler = self._sampler(obj, xr, yr, rng, yaw)
-                    placed.update(sampler.sample(
-                        fixtures=placed, reference=tuple(frame.pos), on_top=True))
+                    placed.update(self._place(sampler, fact, placed, tuple(frame.pos)))
                 pending.remove(fact)
         if pending:
             raise ValueError(f"{self.task.path}: cannot resolve placement of {pending}")
         for pos, quat, model in placed.values():
             self.sim.data.set_joint_qpos(model.joints[0], np.concatenate([pos, quat]))
         mujoco.mj_forward(self.mj_model, self.mj_data)
+
+    def _place(self, sampler: UniformRandomSampler, fact, placed: dict, reference) -> dict:
+        """robosuite's placement of one object; its bare "Cannot place all objects" becomes a
+        ``PlacementError`` that names the object and its region (the caller names the file)."""
+        try:
+            return sampler.sample(fixtures=placed, reference=reference, on_top=True)
+        except RandomizationError as exc:
+            obj, target = fact.args
+            raise PlacementError(f"no free spot for {obj} "
+                                 f"({fact.predicate} {target}) clear of {sorted(placed)}") from exc
 
     def _sampler(self, obj: str, x_range, y_range, rng, yaw=None) -> UniformRandomSampler:
         """``yaw``: a region's ``(:yaw_rotation ((lo hi)))``; without one, any yaw."""
