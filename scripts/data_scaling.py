@@ -47,14 +47,13 @@ def points(arms: list[tuple[str, str, str]]) -> pd.DataFrame:
 def plot(df: pd.DataFrame, path: str, title: str) -> None:
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     for i, (arm, g) in enumerate(df.groupby("arm", sort=False)):
-        offset = (i - 0.5) * 0.04  # arms at the same demo count side by side (log axis)
-        x = g["demos_per_task"] * (1 + offset)
+        offset = (i - 0.5) * 3  # arms at the same demo count side by side
+        x = g["demos_per_task"] + offset
         ax.errorbar(x, 100 * g["success"], yerr=[100 * (g["success"] - g["ci_low"]),
                                                  100 * (g["ci_high"] - g["success"])],
                     fmt="o", alpha=0.6, capsize=2, label=f"{arm} (one checkpoint each)")
         mean = g.groupby("demos_per_task")["success"].mean()
-        ax.plot(mean.index * (1 + offset), 100 * mean.values, "-", color=f"C{i}")
-    ax.set_xscale("log")
+        ax.plot(mean.index + offset, 100 * mean.values, "-", color=f"C{i}")
     ticks = sorted(df["demos_per_task"].unique())
     ax.set_xticks(ticks, [str(t) for t in ticks])
     ax.set_xlabel("demos per task")
