@@ -1,11 +1,11 @@
 """Which of LIBERO's own suite BDDL files build, rest and step here (``FlowVLA/FromBDDL-v0``).
 
 Each file is built with ``--states`` fixed initial states (generated, checked at rest and
-cached as on first use), reset to each state and stepped ``--steps`` no-op steps. With
-``--expert``, the scripted expert then runs from each state. One JSON record per file goes
-to ``--out`` (resumable: files already recorded are skipped), and a table per suite is
-printed. LIBERO's files: ``pip download --no-deps --no-binary :all: libero==0.1.1`` and
-unpack it; its ``libero/libero/bddl_files`` is ``--root``.
+cached as on first use), reset to each state and stepped ``--steps`` no-op steps (the
+expert's success per file belongs to the harness's one episode loop, not here). One JSON
+record per file goes to ``--out`` (resumable: files already recorded are skipped), and a
+table per suite is printed. LIBERO's files: ``pip download --no-deps --no-binary :all:
+libero==0.1.1`` and unpack it; its ``libero/libero/bddl_files`` is ``--root``.
 
     python scripts/libero_files.py --root /tmp/libero_dl/libero-0.1.1/libero/libero/bddl_files \
         --out docs/runs/libero_files/build.jsonl
@@ -18,7 +18,6 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
 from tqdm import tqdm
 
 from flowvla_bench.cli import exit_on_bad_input
@@ -28,15 +27,15 @@ from flowvla_bench.provenance import provenance
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
 
 
-def check_file(path: Path, states: int, steps: int, expert: bool) -> dict:
-    """Build, reset and step one file; the expert's successes with ``expert``."""
+def check_file(path: Path, states: int, steps: int) -> dict:
+    """Build, reset and step one file."""
     import gymnasium as gym
 
     import flowvla_bench  # noqa: F401  (env registration)
 
     start = time.perf_counter()
     out = {"suite": path.parent.name, "file": path.name, "states": states, "built": False,
-           "expert_successes": None, "error": None}
+           "error": None}
     try:
         env = gym.make("FlowVLA/FromBDDL-v0", bddl_file=str(path), init_states=states,
                        obs_mode="proprio")
@@ -44,23 +43,11 @@ def check_file(path: Path, states: int, steps: int, expert: bool) -> dict:
         out["error"] = f"{type(exc).__name__}: {exc}"
         return out | {"wall_s": time.perf_counter() - start}
     try:
-        wins = 0
         for state in range(states):
             env.reset(options={"init_state": state})
             for _ in range(steps):
                 env.step(NOOP_ACTION)
-            if expert:
-                from flowvla_bench.experts.scripted import ScriptedExpert
-
-                base = env.unwrapped
-                policy, info = ScriptedExpert(base.scene), {}
-                for _ in range(base.suite.max_episode_steps):
-                    _, _, terminated, truncated, info = env.step(np.asarray(policy.act()))
-                    if terminated or truncated:
-                        break
-                wins += bool(info.get("is_success"))
         out["built"] = True
-        out["expert_successes"] = wins if expert else None
     except Exception as exc:
         out["error"] = f"{type(exc).__name__}: {exc}"
     finally:
@@ -74,7 +61,6 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", required=True, help="JSONL records, one per file (resumable)")
     p.add_argument("--states", type=int, default=2, help="fixed initial states per file")
     p.add_argument("--steps", type=int, default=10, help="no-op steps after each reset")
-    p.add_argument("--expert", action="store_true", help="also run the scripted expert")
     args = p.parse_args(argv)
     root = Path(args.root)
     files = [f for s in SUITES for f in sorted((root / s).glob("*.bddl"))]
@@ -88,18 +74,16 @@ def main(argv: list[str] | None = None) -> None:
     prov = provenance()
     with out.open("a") as sink:
         for f in tqdm([f for f in files if (f.parent.name, f.name) not in done], desc="files"):
-            record = check_file(f, args.states, args.steps, args.expert) | prov
+            record = check_file(f, args.states, args.steps) | prov
             sink.write(json.dumps(record) + "\n")
             sink.flush()
             done[(record["suite"], record["file"])] = record
-    print("| suite | build and step | expert successes | failures |\n|---|---|---|---|")
+    print("| suite | build and step | failures |\n|---|---|---|")
     for suite in SUITES:
         rows = [r for (s, _), r in done.items() if s == suite]
         built = [r for r in rows if r["built"]]
-        wins = [r["expert_successes"] for r in built if r["expert_successes"] is not None]
-        expert = f"{sum(wins)}/{len(wins) * args.states}" if wins else "not run"
         errors = "; ".join(f"{r['file']}: {r['error'][:120]}" for r in rows if not r["built"])
-        print(f"| {suite} | {len(built)}/{len(rows)} | {expert} | {errors or '-'} |")
+        print(f"| {suite} | {len(built)}/{len(rows)} | {errors or '-'} |")
 
 
 if __name__ == "__main__":
