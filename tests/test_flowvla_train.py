@@ -259,3 +259,28 @@ def test_data_stored_at_every_step_gives_the_same_keyframe_episodes(synthetic, t
         D.load_episodes(sorted(data.glob("*.hdf5")), vq, fast, phases=2)
     with pytest.raises(ValueError, match=f"phases must be in 1..{STRIDE}"):
         D.load_episodes(dense, vq, fast, phases=STRIDE + 1)
+
+
+def test_stage2_reads_demos_without_flow_and_stage1_refuses_them(synthetic, tmp_path):
+    """DART demos (``collect --action-noise``) carry no flow; stage 2 never reads it."""
+    from flowvla_bench.models.flowvla import dataset as D
+
+    data, vq_dir, fast_dir = synthetic
+    vq, fast = VQTokenizer.load(vq_dir), FASTTokenizer.load(fast_dir)
+    files = sorted(data.glob("*.hdf5"))
+    bare = []
+    for path in files:
+        out = tmp_path / path.name
+        with h5py.File(path) as src, h5py.File(out, "w") as dst:
+            src.copy(src["data"], dst, name="data")
+            for name in dst["data"]:
+                for group in ("flow", "flow_rgb"):
+                    del dst[f"data/{name}/{group}"]
+        bare.append(out)
+    with_flow, without = D.load_episodes(files, vq, fast), D.load_episodes(bare, vq, fast)
+    assert len(with_flow) == len(without)
+    for a, b in zip(with_flow, without, strict=True):
+        np.testing.assert_array_equal(a.frames, b.frames)
+        assert a.actions == b.actions and len(b.flows) == 0
+    with pytest.raises(DatasetError, match="flow/pair_index"):
+        D.load_episodes(bare, vq, None)

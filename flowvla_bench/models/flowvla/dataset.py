@@ -14,8 +14,8 @@ file's and tokenizers' hashes. Samples are then cut from the episodes and built 
 With ``phases = p > 1`` (stage 2, demos stored at every step: ``collect --all-frames``) a
 demo gives ``p`` episodes, on the keyframe grids that start at steps ``0, k/p, 2k/p, ...``
 (``k`` the keyframe stride): with ``p = k`` every step is a sample's current frame, as for
-BC, where one grid shows the policy only the states of every k-th step. The extra grids
-carry no flows (stage 2 reads none).
+BC, where one grid shows the policy only the states of every k-th step. Stage 2 reads no
+flows, so its episodes carry none and its demos need none (e.g. DART demos).
 """
 
 from __future__ import annotations
@@ -82,11 +82,13 @@ def _encode_demo(f, name: str, vq, fast, camera: str, wrist: bool, phases: int =
     every = int(f["data"].attrs.get("keyframe_every", 10))
     grids = {o: np.flatnonzero(stored % every == o) for o in phase_offsets(every, phases)}
     kf = stored[grids[0]]
-    pairs = read(f, f"{base}/flow/pair_index")
-    if not np.array_equal(pairs, np.stack([kf[:-1], kf[1:]], 1)):
-        raise DatasetError(f"{f.filename}: '{base}/flow/pair_index' is not the consecutive "
-                           f"keyframe pairs ({every} steps apart); recompute it with "
-                           "flowvla-bench flow")
+    with_flow = fast is None  # stage 2 reads no flows: demos without them (DART) serve it
+    if with_flow:
+        pairs = read(f, f"{base}/flow/pair_index")
+        if not np.array_equal(pairs, np.stack([kf[:-1], kf[1:]], 1)):
+            raise DatasetError(f"{f.filename}: '{base}/flow/pair_index' is not the "
+                               f"consecutive keyframe pairs ({every} steps apart); "
+                               "recompute it with flowvla-bench flow")
     for o, rows in grids.items():
         if not np.array_equal(stored[rows], np.arange(o, stored[-1] + 1, every)):
             raise DatasetError(f"{f.filename}: demo {name} stores frames at keyframes only; "
@@ -114,7 +116,8 @@ def _encode_demo(f, name: str, vq, fast, camera: str, wrist: bool, phases: int =
         prefix = f"p{o}/" if o else ""
         out.update({
             f"{prefix}frames": frames[at],
-            f"{prefix}flows": (vq.encode(read(f, f"{base}/flow_rgb/{camera}")).numpy() if o == 0
+            f"{prefix}flows": (vq.encode(read(f, f"{base}/flow_rgb/{camera}")).numpy()
+                               if with_flow and o == 0
                                else np.zeros((0, frames.shape[1]), np.int64)),
             f"{prefix}wrist": wrists[at] if wrist else np.zeros(0, np.int64),
             f"{prefix}proprio": proprio[stored[rows]],
