@@ -169,6 +169,17 @@ def test_bf16_autocast_trains_the_same_model_close_to_fp32_and_says_so(synthetic
         train(args(synthetic, tmp_path / "bad", stage=1, steps=1, precision="fp16"))
 
 
+def test_bf16_warning_knows_which_cpus_run_bf16_natively(tmp_path):
+    from flowvla_bench.models.flowvla.train import cpu_runs_bf16_natively
+
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("flags\t\t: fpu sse avx2 fma\n")  # the AMD EPYC of docs/flowvla.md
+    assert not cpu_runs_bf16_natively(cpuinfo)
+    cpuinfo.write_text("flags\t\t: fpu avx2 avx512f amx_bf16 amx_tile\n")
+    assert cpu_runs_bf16_natively(cpuinfo)
+    assert cpu_runs_bf16_natively(tmp_path / "absent")  # cannot tell: no warning
+
+
 class Killed(Exception):
     pass
 

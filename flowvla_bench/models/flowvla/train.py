@@ -33,10 +33,20 @@ from flowvla_bench.provenance import checkpoint_hash, provenance
 
 logger = logging.getLogger(__name__)
 BACKBONE = ("d_model", "n_layers", "n_heads", "d_ff", "max_positions", "rope_theta")
-# bf16: the training forward autocasts matmuls to bfloat16, which this CPU runs on its AMX
-# units (see benchmarks/train_throughput.py); weights, optimiser, loss and validation stay
+# bf16: the training forward autocasts matmuls to bfloat16, which CPUs with AMX run on their
+# matrix units (see benchmarks/train_throughput.py); weights, optimiser, loss and validation stay
 # fp32. torch.autocast rather than Accelerate's mixed_precision, which is fixed per process.
 PRECISIONS = {"fp32": None, "bf16": torch.bfloat16}
+
+
+def cpu_runs_bf16_natively(cpuinfo: Path = Path("/proc/cpuinfo")) -> bool:
+    """AMX or AVX512-BF16. Without them torch emulates bf16 matmuls: mini stage 1 took
+    19.5 s a step against 1.1 s in fp32 on an AVX2-only EPYC (docs/flowvla.md)."""
+    try:
+        flags = cpuinfo.read_text()
+    except OSError:
+        return True  # not Linux: cannot tell, so do not warn
+    return "amx_bf16" in flags or "avx512_bf16" in flags
 
 
 @dataclass
@@ -112,6 +122,9 @@ def _train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None) -> Pa
     cfg = _config(args)
     if args.precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {args.precision!r}")
+    if args.precision == "bf16" and not torch.cuda.is_available() and not cpu_runs_bf16_natively():
+        logger.warning("--precision bf16 on a CPU without AMX or AVX512-BF16: torch emulates "
+                       "bf16 matmuls, which is many times slower than fp32 here")
     set_seed(args.seed)
     vq, fast = VQTokenizer.load(args.vq), FASTTokenizer.load(args.fast)
     files = demo_files(args.data)
