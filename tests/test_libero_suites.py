@@ -5,7 +5,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from flowvla_bench.envs.suites import get_suite
+from flowvla_bench.envs.suites import bddl_file_suite, get_suite
 from flowvla_bench.experts.scripted import ScriptedExpert
 from flowvla_bench.sim.bddl import load_bddl
 from flowvla_bench.sim.init_states import load_init_states
@@ -154,7 +154,10 @@ def test_from_bddl_builds_a_libero_dialect_file(tmp_path, monkeypatch):
         assert env.spec.max_episode_steps == 600
     finally:
         env.close()
-    assert len(list((tmp_path / "cache" / "init_states").glob("bowl_on_plate-*.npz"))) == 1
+    assert len(list((tmp_path / "cache" / "init_states").glob("bowl_on_plate-*-2.npz"))) == 1
+    # a call for more states never reads the 2-state file
+    two, fifty = (bddl_file_suite(path, init_states=n).init_states_file(0) for n in (2, 50))
+    assert two.exists() and fifty != two and not fifty.exists()
 
 
 def test_from_bddl_unknown_category_names_it_and_the_known_ones(tmp_path):

@@ -84,9 +84,10 @@ class Suite:
 
     def init_states_file(self, index: int) -> Path:
         if self.files:  # never write beside a user's file: a cache keyed by the file's text
-            text = self.task_files[index].read_bytes()
+            text = self.task_files[index].read_bytes()  # and by how many states it holds
             digest = hashlib.sha1(text).hexdigest()[:16]
-            return cache_dir() / "init_states" / f"{self.task_files[index].stem}-{digest}.npz"
+            name = f"{self.task_files[index].stem}-{digest}-{self.init_states_per_task}.npz"
+            return cache_dir() / "init_states" / name
         return self.task_files[index].with_suffix(".init.npz")
 
 
