@@ -158,6 +158,15 @@ def test_from_bddl_builds_a_libero_dialect_file(tmp_path, monkeypatch):
     # a call for more states never reads the 2-state file
     two, fifty = (bddl_file_suite(path, init_states=n).init_states_file(0) for n in (2, 50))
     assert two.exists() and fifty != two and not fifty.exists()
+    # a stale cache (made for another model) is remade, not an error with a fix for suites
+    with np.load(two) as f:
+        states = f["states"]
+    np.savez_compressed(two, states=states, digest="an older model", seed=0)
+    gym.make("FlowVLA/FromBDDL-v0", bddl_file=str(path), init_states=2,
+             obs_mode="proprio").close()
+    with np.load(two) as f:
+        assert str(f["digest"]) != "an older model"
+        np.testing.assert_array_equal(f["states"], states)
 
 
 def test_from_bddl_unknown_category_names_it_and_the_known_ones(tmp_path):

@@ -115,7 +115,7 @@ class TaskSuiteEnv(gym.Env):
             return
         self._close_scene()
         task = load_bddl(self.suite.task_files[index])
-        if self.suite.files and not self.suite.init_states_file(index).exists():
+        if self.suite.files and not self._cached_init_states_fresh(task, index):
             self._generate_init_states(task, index)
         if distractors is not None and index not in self._base_states:
             base = BDDLScene(task)  # the fixed states belong to the scene without distractors
@@ -140,6 +140,22 @@ class TaskSuiteEnv(gym.Env):
         self.metrics = EpisodeMetrics(self.scene, self.suite.success_at_final_step,
                                       self.suite.contact_exempt)
         self.task_index = index
+
+    def _cached_init_states_fresh(self, task, index: int) -> bool:
+        """A loose file's states are a cache: remade when missing, or stale (made for
+        another model, e.g. by an older version of the objects)."""
+        path = self.suite.init_states_file(index)
+        if not path.exists():
+            return False
+        scene = BDDLScene(task)
+        try:
+            load_init_states(path, scene)
+            return True
+        except ValueError as exc:
+            logger.warning("%s; remaking it", exc)
+            return False
+        finally:
+            scene.close()
 
     def _generate_init_states(self, task, index: int) -> None:
         """Fixed initial states for a loose BDDL file, made once and cached."""
