@@ -84,6 +84,10 @@ def _encode_demo(f, name: str, vq, fast, camera: str, wrist: bool, phases: int =
     kf = stored[grids[0]]
     with_flow = fast is None  # stage 2 reads no flows: demos without them (DART) serve it
     if with_flow:
+        if f"{base}/flow/pair_index" not in f:
+            raise DatasetError(f"{f.filename}: '{base}/flow/pair_index' is missing; stage 1 "
+                               "trains on flow: add it with flowvla-bench flow "
+                               f"{Path(f.filename).parent}")
         pairs = read(f, f"{base}/flow/pair_index")
         if not np.array_equal(pairs, np.stack([kf[:-1], kf[1:]], 1)):
             raise DatasetError(f"{f.filename}: '{base}/flow/pair_index' is not the "
