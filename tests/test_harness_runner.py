@@ -116,9 +116,10 @@ def config(agent: str, out: Path, **kw) -> RunConfig:
 
 
 def test_random_agent_episodes_have_all_record_fields_and_a_video(tmp_path):
-    records = run(config("random", tmp_path, trials=2, video_every=2))
+    records = run(config("random", tmp_path, trials=2, video_every=2, protocol="robustness"))
     assert len(records) == 2
     for r in records:
+        assert r["protocol"] == "robustness", "a record says which protocol its run used"
         assert set(EPISODE_FIELDS) <= set(r), f"missing {set(EPISODE_FIELDS) - set(r)}"
         assert r["steps"] == 15 and r["success"] is False
         assert r["failure_reason"] == "step limit 15 reached"

@@ -55,7 +55,8 @@ def test_built_leaderboard_passes_check_and_shows_the_records(board):
     row = next(line for line in text.splitlines() if line.startswith("| scripted |"))
     assert row.count(NOT_RUN) == 4, "Object, Goal, Long and Avg are not run"
     assert "`abc1234`" in text and "flowvla-bench run ..." in text, "provenance is stated"
-    for name in ("simpler.md", "ablations.md", "world_model.md", "metaworld.md"):
+    for name in ("simpler.md", "ablations.md", "world_model.md", "metaworld.md",
+                 "robustness.md"):
         assert NOT_RUN in (board / name).read_text(), f"{name}: empty cells say not run"
 
 
@@ -113,6 +114,27 @@ def test_simpler_table_has_visual_matching_and_variant_aggregation_with_grasp(tm
     assert "75.0% [" in row and "100.0%" in row, "visual matching: 3/4 success, grasp 4/4"
     assert "25.0% (k=2) n=8" in row and "50.0%" in row, "variant aggregation over 2 factors"
     assert "per factor" in text
+
+
+def test_robustness_runs_go_to_their_own_page_paired_with_their_base(tmp_path):
+    write(tmp_path, "bc.jsonl", [episode("bc", "libero_object", 0, i, True) for i in range(4)])
+    # a robustness run: its base scene repeats states 0..3, which libero.md counts once
+    run = {"command": "flowvla-bench run --agent bc --protocol robustness --trials 4"}
+    recs = [episode("bc", "libero_object", 0, i, i < 3, **run) for i in range(4)]
+    recs += [episode("bc", "libero_object", 0, i, i < 1, variant="layout=large", **run)
+             for i in range(4)]
+    recs += [episode("bc", "libero_object", 0, i, True, variant="language=synonym",
+                     protocol="robustness") for i in range(4)]  # as runs record it now
+    write(tmp_path, "robust.jsonl", recs)
+    build(tmp_path)
+    libero = (tmp_path / "libero.md").read_text()
+    assert "100.0% [" in libero and "n=4" in libero, "only the plain run's 4 episodes count"
+    text = (tmp_path / "robustness.md").read_text()
+    row = next(line for line in text.splitlines() if "| layout | large |" in line)
+    assert "| 4 | 75.0% | 25.0% | -50.0 [" in row, "paired over the 4 shared states"
+    assert any("| language | synonym |" in line and "| +25.0 [" in line
+               for line in text.splitlines())
+    assert check(tmp_path) == []
 
 
 def test_leaderboard_cli_build_then_check(board, capsys):

@@ -47,7 +47,8 @@ def cmd_run(args) -> None:
         raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
     cfg = RunConfig(spec=spec, suite=suite.name, tasks=suite.task_list(args.tasks),
                     trials=trials, trial_stride=args.trial_stride,
-                    variants=_variants(args, suite), workers=args.workers,
+                    variants=_variants(args, suite), protocol=args.protocol,
+                    workers=args.workers,
                     video_every=args.video_every, out=Path(args.out), seed=args.seed,
                     max_steps=args.max_steps, command=args.command or command_line(),
                     backend=args.backend, ray_address=args.ray_address)

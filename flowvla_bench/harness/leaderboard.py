@@ -1,14 +1,16 @@
 """``leaderboards/``: Markdown and CSV tables regenerated from ``results/*.jsonl``.
 
-``build`` writes ``libero.md``, ``simpler.md``, ``metaworld.md``, ``episodes.csv``, the
-README's results block, and the pages of any ``Pages`` it is given (``experiments.pages``:
-the FlowVLA paper's ablations, world model and convergence); ``check`` rebuilds them in
-memory (all but images) and fails when a file on disk differs or a record lacks
-provenance. Every table ends with how its numbers were produced: the commands,
+``build`` writes ``libero.md``, ``simpler.md``, ``metaworld.md``, ``robustness.md``,
+``episodes.csv``, the README's results block, and the pages of any ``Pages`` it is given
+(``experiments.pages``: the FlowVLA paper's ablations, world model and convergence);
+``check`` rebuilds them in memory (all but images) and fails when a file on disk differs or
+a record lacks provenance. Every table ends with how its numbers were produced: the commands,
 checkpoints, package versions and git commits of its records. Cells without records say
 "not run". Output is sorted and carries no timestamps, so the same records always give the
 same bytes. The generic tables count episode records (``kind = "episode"``, written by
-``flowvla-bench run``); other kinds are for the pages that know them.
+``flowvla-bench run``); other kinds are for the pages that know them. Records of
+``run --protocol robustness`` go to ``robustness.md`` alone: its base-scene episodes repeat
+states the other tables already count.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import numpy as np
 import pandas as pd
 
 from flowvla_bench.envs.protocols import SIMPLER_FACTORS
-from flowvla_bench.harness.results import missing_provenance, read_records
+from flowvla_bench.harness.results import missing_provenance, read_records, record_protocol
 from flowvla_bench.harness.tables import (
     FEW,
     MIN_EPISODES,
@@ -32,6 +34,8 @@ from flowvla_bench.harness.tables import (
     format_grasp,
     markdown_table,
     records_frame,
+    robustness_markdown,
+    robustness_table,
     success_table,
     to_csv_frame,
 )
@@ -235,6 +239,18 @@ def metaworld_md(df: pd.DataFrame, records: list[dict]) -> str:
     return page("Meta-World", "Meta-World tasks. " + CELL_NOTE, body, records)
 
 
+def robustness_md(episodes: list[dict]) -> str:
+    rows = robustness_table(episodes) if episodes else []
+    body = robustness_markdown(rows) if rows else (
+        f"{NOT_RUN}: no records of `flowvla-bench run --protocol robustness` yet.")
+    intro = ("LIBERO-Plus / LIBERO-PRO-style robustness axes (`docs/robustness.md`): the robot's "
+             "start pose, the object layout, the instruction's wording and sensor noise, each "
+             "level run on the same initial states as the base scene by `flowvla-bench run "
+             "--protocol robustness`. The scripted expert reads the simulator's state, so "
+             "only the physical axes can move it; random is the floor.")
+    return page("Robustness", intro, body, episodes)
+
+
 # ------------------------------------------------------------------ build and check
 def load_results(root: Path) -> tuple[list[dict], list[str]]:
     """All records under ``root/results`` (with ``source`` and ``line``), and problems."""
@@ -274,8 +290,14 @@ class Pages:
     claims: Callable[[dict], bool] = lambda record: False
 
 
+def _is_robustness_run(record: dict) -> bool:
+    return record_protocol(record) == "robustness"
+
+
 def _unclaimed(records: list[dict], extra: Sequence[Pages]) -> list[dict]:
-    return [r for r in records if not any(p.claims(r) for p in extra)]
+    """The records of the generic tables: not claimed by a page above, not a robustness run."""
+    return [r for r in records
+            if not _is_robustness_run(r) and not any(p.claims(r) for p in extra)]
 
 
 def _episodes(records: list[dict]) -> tuple[list[dict], pd.DataFrame]:
@@ -305,6 +327,7 @@ def render(records: list[dict], extra: Sequence[Pages] = ()) -> dict[str, str]:
         "simpler.md": simpler_md(df, _selected(episodes, lambda r: is_simpler(r["suite"]))),
         "metaworld.md": metaworld_md(df, _selected(episodes,
                                                    lambda r: is_metaworld(r["suite"]))),
+        "robustness.md": robustness_md(_episodes(_selected(records, _is_robustness_run))[0]),
     }
     by = ["agent", "suite", "task", "variant"]
     if len(df):

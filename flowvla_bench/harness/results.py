@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shlex
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -131,3 +132,17 @@ def missing_provenance(record: dict[str, Any]) -> list[str]:
     if "checkpoint_hash" not in record:
         missing.append("checkpoint_hash")
     return missing
+
+
+def record_protocol(record: dict[str, Any]) -> str | None:
+    """The evaluation protocol of a record's run (``run --protocol``): its ``protocol`` field,
+    or for a record written before that field existed, the flag in its command."""
+    if record.get("protocol"):
+        return str(record["protocol"])
+    words = shlex.split(str(record.get("command") or ""))
+    for i, word in enumerate(words):
+        if word == "--protocol" and i + 1 < len(words):
+            return words[i + 1]
+        if word.startswith("--protocol="):
+            return word.partition("=")[2]
+    return None

@@ -43,6 +43,7 @@ class RunConfig:
     tasks: list[int]
     trials: int
     variants: list[str | None] = field(default_factory=lambda: [None])
+    protocol: str | None = None  # the protocol that chose ``variants`` (recorded)
     trial_stride: int = 1  # trial i uses initial state i * stride (and is numbered so)
     workers: int = 1
     video_every: int = 0  # 0: no videos
@@ -102,7 +103,8 @@ def static_fields(cfg: RunConfig) -> dict[str, Any]:
               "checkpoint": str(cfg.spec.checkpoint) if cfg.spec.checkpoint else None,
               "checkpoint_hash": cfg.spec.checkpoint_hash(),
               "settings_hash": cfg.spec.settings_hash(), "train_seed": cfg.spec.train_seed,
-              "env_kwargs": cfg.spec.env_kwargs(), "command": cfg.command, **provenance()}
+              "env_kwargs": cfg.spec.env_kwargs(), "protocol": cfg.protocol,
+              "command": cfg.command, **provenance()}
     clash = sorted(set(cfg.extra) & (set(static) | set(EPISODE_FIELDS)))
     if clash:
         raise ValueError(f"RunConfig.extra may not set the standard record fields {clash}")
