@@ -82,6 +82,38 @@ def test_expert_v2_lifts_once_the_fingers_stop_and_ramps_up():
             assert 0 < first_dz <= 1 / RAMP_STEPS + 1e-9, f"v2's first lift step {first_dz}"
 
 
+def test_expert_v3_turns_to_the_grasp_yaw_only_above_the_object():
+    """LiberoObject T01 (the cream cheese box, 38 degrees off the fingers at state 0): v2 turns
+    from the first step; v3 holds its yaw until the hand is over the box, then grasps it."""
+    from flowvla_bench.envs.task_env import TaskSuiteEnv
+    from flowvla_bench.experts.skills import LATE_TURN_RADIUS
+
+    for version in (2, 3):
+        env = TaskSuiteEnv(suite="libero_object", task=1, obs_mode="proprio")
+        try:
+            env.reset(options={"init_state": 0})
+            expert = ScriptedExpert(env.scene, version=version)
+            before, over, success = [], False, False  # yaws until the hand is over the box
+            for _ in range(280):
+                action = expert.act()
+                skill = expert._skill
+                if skill is not None and not over:
+                    over = np.linalg.norm(skill.eef()[:2] - skill.grip[:2]) <= LATE_TURN_RADIUS
+                    before += [] if over else [skill.current_yaw()]
+                _, _, terminated, _, info = env.step(action)
+                if terminated:
+                    success = bool(info["success"])
+                    break
+        finally:
+            env.close()
+        turned = np.degrees(abs(np.angle(np.exp(1j * (np.array(before) - before[0])))))
+        assert success, f"v{version} failed the task"
+        if version == 2:
+            assert turned[:10].max() > 10, "v2 turns in its first steps"
+        else:
+            assert turned.max() < 2, "v3 keeps its yaw until the hand is over the box"
+
+
 def test_unknown_expert_version_is_refused(drawer_scene):
-    with pytest.raises(ValueError, match="expert version 3.*valid: 1, 2"):
-        ScriptedExpert(drawer_scene, version=3)
+    with pytest.raises(ValueError, match="expert version 4.*valid: 1, 2, 3"):
+        ScriptedExpert(drawer_scene, version=4)

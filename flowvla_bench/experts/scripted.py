@@ -15,6 +15,11 @@ instead of jumping from rest to full speed. To keep within the step limits it sa
 elsewhere: after opening a drawer it rises still pointing at the cabinet, where v1 turned
 down on the way and drifted for 20 steps. ``version=1`` is the expert every dataset
 collected before it used.
+
+Expert version 3 is version 2 with the gripper's turn to a pick's grasp yaw put off until
+the hand is above the object (``LATE_TURN_RADIUS``): v2 turns from the first step, when the
+turn's direction depends on the object's yaw, a few pixels in the agent view, and a policy
+learns to turn only once it already is turning; above the object the wrist camera shows it.
 """
 
 from __future__ import annotations
@@ -124,8 +129,11 @@ class ScriptedExpert:
         if phase.ends_on_stall and np.linalg.norm(target - eef) < CONTACT_ZONE:
             speed = min(speed, CONTACT_SPEED)
         action[:3] = move * min(1.0, speed / max(np.linalg.norm(move), 1e-9))
-        rot_error = self._rot_error(phase.rot() if phase.rot else skill.down(skill.yaw))
-        if phase.rot is None and self._wrist_blocked(rot_error) and not self._flipped:
+        held = None if phase.rot else skill.deferred_yaw(phase.name)
+        rot_error = self._rot_error(phase.rot() if phase.rot else
+                                    skill.down(skill.yaw if held is None else held))
+        flippable = phase.rot is None and held is None
+        if flippable and self._wrist_blocked(rot_error) and not self._flipped:
             # the gripper is symmetric: the same grasp half a turn round frees the wrist
             skill.yaw += np.pi * np.sign(self._q7())
             self._flipped = True

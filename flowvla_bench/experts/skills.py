@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 from flowvla_bench.sim.scene import BDDLScene
 
 OPEN, CLOSE = -1.0, 1.0
-EXPERT_VERSIONS, EXPERT_VERSION = (1, 2), 2  # scripted.py says how they differ
+EXPERT_VERSIONS, EXPERT_VERSION = (1, 2, 3), 2  # scripted.py says how they differ
 # Gripper pointing down, fingers closing along world y (the eef's x axis) at yaw 0.
 R_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 FINGER_HALF_OPEN = 0.04  # m, pad centre to gripper centre when open
@@ -50,6 +50,9 @@ DOOR_STANDOFF = 0.04  # m off the door's face where the fingertips come down
 DOOR_LEAD = 0.25  # rad the push target runs ahead of the door
 DOOR_PUSH_SPEED = 0.8  # action norm while pushing: faster and the door outruns the hand
 KNOB_TURN_SPEED = 0.3  # rotation action norm while turning: faster and the fingers slip
+# v3: a pick keeps its start yaw until the hand is this near (m, in xy) above the grasp, where
+# the wrist camera sees the object and which way to turn to it
+LATE_TURN_RADIUS = 0.04
 logger = logging.getLogger(__name__)
 
 
@@ -86,6 +89,10 @@ class Skill:
 
     def after(self, phase: str) -> str | None:
         """Called when a phase ends; returns the phase to jump to, if not the next."""
+        return None
+
+    def deferred_yaw(self, phase: str) -> float | None:
+        """A yaw to hold in ``phase`` instead of the skill's own, or None (turn to it)."""
         return None
 
     def eef(self) -> np.ndarray:
@@ -199,9 +206,17 @@ class PickPlace(Skill):
             [*self.eef()[:2], self.hold[2] + 0.10]) if self.entry is not None
             else self.hold + [0, 0, 0.10], OPEN, tol=0.02, max_steps=30))
 
+    def deferred_yaw(self, phase: str) -> float | None:
+        if self.version < 3 or self.turning or phase not in ("rise", "approach"):
+            return None
+        # once begun, the turn goes on (turning moves the hand, which may leave the radius)
+        self.turning = bool(np.linalg.norm(self.eef()[:2] - self.grip[:2]) <= LATE_TURN_RADIUS)
+        return None if self.turning else self.start_yaw
+
     def _plan(self) -> None:
         centre = self.scene.body_pos(self.obj)
         self.start_z = centre[2]
+        self.start_yaw, self.turning = self.current_yaw(), False
         self.rise_xy = self.eef()[:2]
         self.yaw, grip_xy = self._plan_grasp(centre)
         grip_z = centre[2] - self.half_h + self.info.grasp_height
