@@ -19,7 +19,6 @@ from flowvla_bench.envs.instructions import PARAPHRASE_FILE, paraphrases, synony
 from flowvla_bench.envs.protocols import protocol_variants, protocols_variants
 from flowvla_bench.envs.registration import variant_id
 from flowvla_bench.envs.suites import SUITES
-from flowvla_bench.envs.task_env import TaskSuiteEnv
 from flowvla_bench.envs.variants import FACTORS, ROBUSTNESS_FACTORS, episode_rng, parse_variant
 from flowvla_bench.sim.init_states import HOLD, MAX_DRIFT
 
@@ -242,13 +241,7 @@ def test_sensor_noise_jitter_is_per_episode_and_undone_by_the_base(env):
 
 
 def test_sensor_noise_is_the_same_before_and_after_the_first_render(env):
-    spec = "sensor_noise=low"
-    after, _, _ = rollout(env, spec)
-    fresh = TaskSuiteEnv(task=0, camera_size=64, variant=spec)
-    try:
-        before, _, _ = rollout(fresh)
-    finally:
-        fresh.close()
+    before, after = rollouts.before_and_after_first_render(env, "sensor_noise=low", steps=STEPS)
     assert_same_frames(before, after, "sensor noise applied before the renderer existed")
 
 

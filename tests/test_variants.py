@@ -123,13 +123,7 @@ def test_camera_variant_changes_only_the_agentview(env, base, variant):
 def test_variant_is_the_same_whether_applied_before_or_after_the_first_render(env):
     """A variant given at construction (before the renderer exists, so before the low-poly
     robot recolouring) looks exactly like one given at reset after rendering."""
-    spec = "robot_color=blue,camera=alt1,lighting=warm"
-    after, _, _ = rollout(env, spec)
-    fresh = TaskSuiteEnv(task=0, camera_size=64, variant=spec)
-    try:
-        before, _, _ = rollout(fresh)
-    finally:
-        fresh.close()
+    before, after = rollouts.before_and_after_first_render(env, "robot_color=blue,camera=alt1,lighting=warm", steps=STEPS)
     for a, b in zip(before, after, strict=True):
         for key in a:
             assert np.array_equal(a[key], b[key]), f"{key} depends on when the variant applied"
