@@ -123,7 +123,8 @@ def test_camera_variant_changes_only_the_agentview(env, base, variant):
 def test_variant_is_the_same_whether_applied_before_or_after_the_first_render(env):
     """A variant given at construction (before the renderer exists, so before the low-poly
     robot recolouring) looks exactly like one given at reset after rendering."""
-    before, after = rollouts.before_and_after_first_render(env, "robot_color=blue,camera=alt1,lighting=warm", steps=STEPS)
+    spec = "robot_color=blue,camera=alt1,lighting=warm"
+    before, after = rollouts.before_and_after_first_render(env, spec, steps=STEPS)
     for a, b in zip(before, after, strict=True):
         for key in a:
             assert np.array_equal(a[key], b[key]), f"{key} depends on when the variant applied"
