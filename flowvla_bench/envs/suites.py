@@ -90,6 +90,18 @@ class Suite:
             return cache_dir() / "init_states" / name
         return self.task_files[index].with_suffix(".init.npz")
 
+    def init_states_digest(self) -> str | None:
+        """A hash of every task's stored initial states (None if some are not made yet):
+        run records carry it, so runs on other states are never counted together."""
+        h = hashlib.sha256()
+        for index in range(len(self.task_files)):
+            path = self.init_states_file(index)
+            if not path.exists():
+                return None
+            with np.load(path, allow_pickle=False) as f:
+                h.update(np.ascontiguousarray(f["states"]).tobytes())
+        return h.hexdigest()[:16]
+
 
 SUITES: dict[str, Suite] = {
     s.name: s

@@ -24,14 +24,15 @@ logger = logging.getLogger(__name__)
 EPISODE_FIELDS = (
     "agent", "checkpoint", "checkpoint_hash", "settings_hash", "train_seed", "suite", "task",
     "task_index", "variant", "trial", "init_state", "seed", "max_steps", "success", "grasp",
-    "steps", "wall_s", "failure_reason", "version", "git_sha", "command",
+    "steps", "wall_s", "failure_reason", "version", "git_sha", "command", "init_states",
 )
 # Fields that must be present and non-empty for a record to count as having provenance.
 PROVENANCE_FIELDS = ("agent", "version", "git_sha", "command")
 # Two records with the same key are the same episode: a resumed run skips it. A record made
-# before settings_hash was recorded is taken to have the settings of the run resuming it.
+# before settings_hash was recorded is taken to have the settings of the run resuming it;
+# one without init_states (Suite.init_states_digest) ran on states that may be gone: it reruns.
 EPISODE_KEY = ("agent", "checkpoint_hash", "settings_hash", "train_seed", "suite", "task_index",
-               "variant", "trial", "seed", "max_steps")
+               "variant", "trial", "seed", "max_steps", "init_states")
 
 
 def episode_key(record: dict[str, Any]) -> tuple:

@@ -97,9 +97,11 @@ def plan_jobs(cfg: RunConfig, max_steps: int) -> list[EpisodeJob]:
 
 
 def static_fields(cfg: RunConfig) -> dict[str, Any]:
+    from flowvla_bench.envs.suites import get_suite
     from flowvla_bench.provenance import provenance
 
     static = {"kind": "episode", "agent": cfg.spec.name,
+              "init_states": get_suite(cfg.suite).init_states_digest(),
               "checkpoint": str(cfg.spec.checkpoint) if cfg.spec.checkpoint else None,
               "checkpoint_hash": cfg.spec.checkpoint_hash(),
               "settings_hash": cfg.spec.settings_hash(), "train_seed": cfg.spec.train_seed,

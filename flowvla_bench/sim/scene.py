@@ -68,6 +68,11 @@ def look_at_quat(pos, target) -> np.ndarray:
     return quat
 
 
+# an object whose region gives no :yaw_rotation keeps its model's yaw, as LIBERO's do (each
+# object class has one fixed rotation); the draw stays, so the positions keep their rng
+FIXED_YAW = (0.0, 0.0)
+
+
 def _yaw_quat(yaw: float) -> np.ndarray:
     return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
@@ -293,7 +298,7 @@ class BDDLScene(ManipulationEnv):
                     jitter = frame.half if frame.owner == TABLE else np.array([0.005, 0.005])
                     xr, yr = (-jitter[0], jitter[0]), (-jitter[1], jitter[1])
                     spec = self.task.regions.get(target)
-                    yaw = tuple(spec.yaw_rotation[0]) if spec and spec.yaw_rotation else None
+                    yaw = tuple(spec.yaw_rotation[0]) if spec and spec.yaw_rotation else FIXED_YAW
                     sampler = self._sampler(obj, xr, yr, rng, yaw)
                     placed.update(self._place(sampler, fact, placed, tuple(frame.pos)))
                 pending.remove(fact)
@@ -313,8 +318,8 @@ class BDDLScene(ManipulationEnv):
             raise PlacementError(f"no free spot for {obj} "
                                  f"({fact.predicate} {target}) clear of {sorted(placed)}") from exc
 
-    def _sampler(self, obj: str, x_range, y_range, rng, yaw=None) -> UniformRandomSampler:
-        """``yaw``: a region's ``(:yaw_rotation ((lo hi)))``; without one, any yaw."""
+    def _sampler(self, obj: str, x_range, y_range, rng, yaw=FIXED_YAW) -> UniformRandomSampler:
+        """``yaw``: a region's ``(:yaw_rotation ((lo hi)))``; without one, the model's own."""
         return UniformRandomSampler(
             name=f"{obj}_sampler", mujoco_objects=self.entity(obj).model,
             x_range=x_range, y_range=y_range, rotation=yaw,
