@@ -68,9 +68,11 @@ def look_at_quat(pos, target) -> np.ndarray:
     return quat
 
 
-# an object whose region gives no :yaw_rotation keeps its model's yaw, as LIBERO's do (each
-# object class has one fixed rotation); the draw stays, so the positions keep their rng
-FIXED_YAW = (0.0, 0.0)
+# An object whose region gives no :yaw_rotation is placed at this one yaw, as LIBERO's objects
+# each keep one fixed rotation. It puts the object's x axis across the fingers of the home
+# pose, so a body grasp needs no wrist turn. (The sampler still draws, so positions keep
+# their rng stream.)
+FIXED_YAW = (np.pi / 2, np.pi / 2)
 
 
 def _yaw_quat(yaw: float) -> np.ndarray:
