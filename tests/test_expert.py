@@ -82,8 +82,20 @@ def test_expert_v2_lifts_once_the_fingers_stop_and_ramps_up():
             assert 0 < first_dz <= 1 / RAMP_STEPS + 1e-9, f"v2's first lift step {first_dz}"
 
 
+def _turn_object(scene, name: str, yaw: float) -> None:
+    """Turn a free object about z by ``yaw`` where it stands."""
+    import mujoco
+
+    joint = scene.entity(name).model.joints[0]
+    qpos = scene.sim.data.get_joint_qpos(joint).copy()
+    turn = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+    mujoco.mju_mulQuat(qpos[3:], turn, qpos[3:].copy())
+    scene.sim.data.set_joint_qpos(joint, qpos)
+    mujoco.mj_forward(scene.mj_model, scene.mj_data)
+
+
 def test_expert_v3_turns_to_the_grasp_yaw_only_above_the_object():
-    """LiberoObject T01 (the cream cheese box, 38 degrees off the fingers at state 0): v2 turns
+    """LiberoObject T01 with the cream cheese box turned 38 degrees off the fingers: v2 turns
     from the first step; v3 holds its yaw until the hand is over the box, then grasps it."""
     from flowvla_bench.envs.task_env import TaskSuiteEnv
     from flowvla_bench.experts.skills import LATE_TURN_RADIUS
@@ -92,6 +104,7 @@ def test_expert_v3_turns_to_the_grasp_yaw_only_above_the_object():
         env = TaskSuiteEnv(suite="libero_object", task=1, obs_mode="proprio")
         try:
             env.reset(options={"init_state": 0})
+            _turn_object(env.scene, "cream_cheese_1", np.radians(38))
             expert = ScriptedExpert(env.scene, version=version)
             before, over, success = [], False, False  # yaws until the hand is over the box
             for _ in range(280):

@@ -137,6 +137,23 @@ def test_robustness_runs_go_to_their_own_page_paired_with_their_base(tmp_path):
     assert check(tmp_path) == []
 
 
+def test_runs_on_regenerated_init_states_get_their_own_row(tmp_path):
+    """A record of states the suite no longer ships is never averaged with the current ones."""
+    from flowvla_bench.envs.suites import get_suite
+
+    now = get_suite("libero_object").init_states_digest()
+    write(tmp_path, "bc.jsonl",
+          [episode("bc", "libero_object", 0, i, True, init_states=now) for i in range(4)]
+          + [episode("bc", "libero_object", 0, i, False, init_states="0123456789abcdef")
+             for i in range(4)])
+    build(tmp_path)
+    rows = [line for line in (tmp_path / "libero.md").read_text().splitlines()
+            if line.startswith("| bc")]
+    assert any(line.startswith("| bc | not run | 100.0% [") for line in rows), rows
+    assert any(line.startswith(f"| bc {leaderboard.EARLIER} | not run | 0.0% [")
+               for line in rows), rows
+
+
 def test_leaderboard_cli_build_then_check(board, capsys):
     main(["leaderboard", "check", "--root", str(board)])
     assert "passed" in capsys.readouterr().out

@@ -16,6 +16,7 @@ states the other tables already count.
 from __future__ import annotations
 
 import difflib
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +26,7 @@ import numpy as np
 import pandas as pd
 
 from flowvla_bench.envs.protocols import SIMPLER_FACTORS
+from flowvla_bench.envs.suites import SUITES
 from flowvla_bench.harness.results import missing_provenance, read_records, record_protocol
 from flowvla_bench.harness.tables import (
     FEW,
@@ -42,6 +44,7 @@ from flowvla_bench.harness.tables import (
 
 NOT_RUN = "not run"
 JOINT = "(joint)"
+EARLIER = "(earlier states)"
 LIBERO_SUITES = {"libero_spatial": "Spatial", "libero_object": "Object",
                  "libero_goal": "Goal", "libero_long": "Long"}
 EPISODE_REQUIRED = ("suite", "task_index", "trial", "success", "steps")
@@ -166,7 +169,11 @@ def libero_md(df: pd.DataFrame, records: list[dict]) -> str:
              "then 10 no-op steps, then the suite's step limit. Avg is the mean of the four "
              f"suite success rates. An agent marked {JOINT} is one checkpoint trained on the "
              "demos of several suites at once (UniVLA and the paper train on all four); the "
-             "others are trained on each suite's demos alone. " + CELL_NOTE)
+             "others are trained on each suite's demos alone. "
+             f"An agent marked {EARLIER} ran on "
+             "initial states the suite has since regenerated (before 06c19eb every object "
+             "without a region yaw was placed at any yaw; now all at one, as in LIBERO); "
+             "its numbers do not compare with the unmarked rows. " + CELL_NOTE)
     return page("LIBERO", intro, body, records)
 
 
@@ -264,11 +271,26 @@ def load_results(root: Path) -> tuple[list[dict], list[str]]:
     return records, problems
 
 
+@functools.cache
+def current_init_states(suite: str) -> str | None:
+    """The digest of the initial states ``suite`` ships now (None: not one of ``SUITES``)."""
+    return SUITES[suite].init_states_digest() if suite in SUITES else None
+
+
+def on_earlier_states(record: dict[str, Any]) -> bool:
+    """The record ran on initial states its suite no longer has (a record without the field
+    is taken to be on the current ones)."""
+    ran = record.get("init_states")
+    return bool(ran) and ran != current_init_states(record.get("suite", ""))
+
+
 def row_agent(record: dict[str, Any]) -> str:
     """The row a record goes in: its agent, marked ``(joint)`` when the checkpoint was trained
-    on the demos of several suites at once (as the paper's LIBERO models are)."""
+    on the demos of several suites at once (as the paper's LIBERO models are), and
+    ``(earlier states)`` when it ran on initial states that have since been regenerated."""
     joint = len(record.get("train_suites") or []) > 1
-    return f"{record['agent']} {JOINT}" if joint else record["agent"]
+    marks = [JOINT] * joint + [EARLIER] * on_earlier_states(record)
+    return " ".join([record["agent"], *marks])
 
 
 def _selected(records: list[dict], keep: Callable[[dict], bool]) -> list[dict]:
