@@ -1,4 +1,5 @@
-"""The robustness factors (robot_init, layout, language, sensor_noise): parsing, per-episode
+"""The robustness factors (robot_init, layout, object_yaw, language, sensor_noise): parsing,
+per-episode
 seeding, physical factors start at rest and differ from the base, language and sensor noise
 leave physics alone, check_env, the robustness protocol and its paired per-axis table."""
 
@@ -23,7 +24,7 @@ from flowvla_bench.envs.variants import FACTORS, ROBUSTNESS_FACTORS, episode_rng
 from flowvla_bench.sim.init_states import HOLD, MAX_DRIFT
 
 STEPS = np.random.default_rng(5).uniform(-1, 1, (3, 7))
-PHYSICAL = [f"{f}={lv}" for f in ("robot_init", "layout") for lv in FACTORS[f]]
+PHYSICAL = [f"{f}={lv}" for f in ("robot_init", "layout", "object_yaw") for lv in FACTORS[f]]
 
 
 rollout = functools.partial(rollouts.rollout, steps=STEPS)
@@ -135,7 +136,37 @@ def test_layout_shifts_objects_within_reach_of_their_regions_at_rest_not_solved(
         assert np.linalg.norm(pos - start[name]) < MAX_DRIFT, f"{name} is not at rest"
 
 
-@pytest.mark.parametrize("factor", ["robot_init", "layout"])
+def object_yaws(env) -> dict[str, float]:
+    scene = env.unwrapped.scene
+    d = scene.mj_data
+    return {n: float(np.arctan2(*d.xmat[scene.mj_model.body(e.model.root_body).id][[3, 0]]))
+            for n, e in scene.entities.items() if not e.info.fixture}
+
+
+@pytest.mark.parametrize("level", list(FACTORS["object_yaw"]))
+def test_object_yaw_turns_table_objects_where_they_stand_at_rest_not_solved(env, level):
+    env.reset(options={"init_state": 0})
+    home, objects, yaws = arm_qpos(env), object_positions(env), object_yaws(env)
+    _, info = env.reset(options={"init_state": 0, "variant": f"object_yaw={level}"})
+    turn = FACTORS["object_yaw"][level].start
+    scene = env.unwrapped.scene
+    on_table = [n for n, s in perturbations._supports(scene).items() if s == "main_table"]
+    assert on_table, "the task has objects on table regions"
+    now = object_yaws(env)
+    for n in on_table:  # turned min_rad..max_rad, then settled; it stays where it stood
+        turned = abs(np.angle(np.exp(1j * (now[n] - yaws[n]))))
+        assert turn.min_rad - 0.02 < turned < turn.max_rad + 0.02, f"{n} turned {turned:.2f}"
+        assert np.linalg.norm(object_positions(env)[n][:2] - objects[n][:2]) < 0.005, n
+    assert np.allclose(arm_qpos(env), home, atol=1e-6), "object_yaw moved the arm"
+    assert not info["success"] and not scene._check_success()
+    start = object_positions(env)
+    for _ in range(10):
+        env.step(HOLD)
+    for name, pos in object_positions(env).items():
+        assert np.linalg.norm(pos - start[name]) < MAX_DRIFT, f"{name} is not at rest"
+
+
+@pytest.mark.parametrize("factor", ["robot_init", "layout", "object_yaw"])
 def test_different_init_states_get_different_perturbations(env, factor):
     offsets = []
     for state in (0, 1):

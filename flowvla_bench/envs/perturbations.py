@@ -1,6 +1,8 @@
 """The physical robustness factors: ``robot_init`` turns the arm's joints away from the start
-pose, ``layout`` shifts the objects that stand on table regions. Both act on top of the
-fixed initial state (and its distractors), drawn per episode by ``variants.episode_rng``.
+pose, ``layout`` shifts the objects that stand on table regions, ``object_yaw`` turns them
+where they stand (the suites place every object at one yaw, as LIBERO does). They act on top
+of the fixed initial state (and its distractors), drawn per episode by
+``variants.episode_rng``.
 
 A draw is kept only if it is a valid start in ``sim/init_states``'s sense, checked with its
 helpers: the arm touches neither the table nor an object, the objects settle and are then at
@@ -72,13 +74,40 @@ class LayoutShift:
                 own[obj] = rng.uniform(self.max_m / 2, self.max_m) * np.array(
                     [np.cos(angle), np.sin(angle)])
 
-        def offset(obj: str, depth: int = 0) -> np.ndarray | None:
-            if obj in own:
-                return own[obj]
-            below = supports.get(obj)  # None: a fixture, or a drawer's or shelf's region
-            return None if below is None or depth > len(supports) else offset(below, depth + 1)
+        return {obj: own[root] for obj in supports
+                if (root := _table_root(supports, obj)) in own}
 
-        return {obj: d for obj in supports if (d := offset(obj)) is not None}
+
+@dataclass(frozen=True)
+class ObjectTurn:
+    """``object_yaw``: every movable object on a table region turned about its centre by
+    ``min_rad`` to ``max_rad``, random sign (``max_rad = pi``, ``min_rad = 0``: any yaw);
+    whatever stands on it or lies in it turns along, about the same centre."""
+
+    max_rad: float
+    min_rad: float = 0.0
+
+    def draw(self, scene: BDDLScene, rng: np.random.Generator
+             ) -> dict[str, tuple[float, np.ndarray]]:
+        """Each turned object's (yaw, xy centre it turns about)."""
+        supports = _supports(scene)
+        own = {obj: float(rng.choice([-1.0, 1.0]) * rng.uniform(self.min_rad, self.max_rad))
+               for obj in supports if supports[obj] == TABLE}
+        return {obj: (own[root], scene.body_pos(root)[:2]) for obj in supports
+                if (root := _table_root(supports, obj)) in own}
+
+
+def _table_root(supports: dict[str, str | None], obj: str) -> str | None:
+    """The object on a table region that ``obj`` rests on, through any stack (itself if it
+    stands on the table; None if a fixture holds it)."""
+    for _ in range(len(supports) + 1):
+        below = supports.get(obj)
+        if below == TABLE:
+            return obj
+        if below is None:
+            return None
+        obj = below
+    return None
 
 
 def _supports(scene: BDDLScene) -> dict[str, str | None]:
@@ -128,14 +157,22 @@ def _load(scene: BDDLScene, state: np.ndarray, arm: np.ndarray | None) -> None:
     mujoco.mj_forward(scene.mj_model, scene.mj_data)
 
 
-def _shift(scene: BDDLScene, offsets: dict[str, np.ndarray]) -> None:
+def _move(scene: BDDLScene, offsets: dict[str, np.ndarray],
+          turns: dict[str, tuple[float, np.ndarray]]) -> None:
+    """Turn each object of ``turns`` about its centre, then shift each of ``offsets``."""
     import mujoco
 
     data = scene.sim.data
-    for obj, d in offsets.items():
+    for obj in {**turns, **offsets}:
         joint = scene.entity(obj).model.joints[0]
         pose = np.array(data.get_joint_qpos(joint))
-        pose[:2] += d
+        if obj in turns:
+            yaw, centre = turns[obj]
+            c, s = np.cos(yaw), np.sin(yaw)
+            pose[:2] = centre + np.array([[c, -s], [s, c]]) @ (pose[:2] - centre)
+            mujoco.mju_mulQuat(pose[3:], np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]),
+                               pose[3:].copy())
+        pose[:2] += offsets.get(obj, 0.0)
         data.set_joint_qpos(joint, pose)
     mujoco.mj_forward(scene.mj_model, scene.mj_data)
 
@@ -194,8 +231,8 @@ def _why_invalid(scene: BDDLScene, arm: np.ndarray | None, margin: float,
 
 def perturb_start(scene: BDDLScene, levels: list[tuple[str, str, Level]],
                   episode: tuple[int, int], check_init_facts: bool = True) -> None:
-    """Turn the loaded fixed state into the start state the ``robot_init`` and ``layout``
-    ``levels`` make for ``episode`` (task index, init state), and load it.
+    """Turn the loaded fixed state into the start state the ``robot_init``, ``layout`` and
+    ``object_yaw`` ``levels`` make for ``episode`` (task index, init state), and load it.
 
     ``check_init_facts=False`` for grid suites, whose init facts describe a grid.
     """
@@ -209,21 +246,23 @@ def perturb_start(scene: BDDLScene, levels: list[tuple[str, str, Level]],
                  default=0.0)
     reasons: Counter[str] = Counter()
     for attempt in range(MAX_TRIES):
-        arm, offsets = None, {}
+        arm, offsets, turns = None, {}, {}
         for factor, name, level in levels:
             rng = episode_rng(episode, factor, name, attempt)
             if isinstance(level.start, ArmOffset):
                 arm = level.start.draw(scene, home, rng)
+            elif isinstance(level.start, ObjectTurn):
+                turns = level.start.draw(scene, rng)
             else:
                 offsets = level.start.draw(scene, rng)
         _load(scene, fixed, arm)
-        _shift(scene, offsets)
+        _move(scene, offsets, turns)
         d = scene.mj_data
         depth = -min(d.contact.dist[:d.ncon].min() if d.ncon else 0.0, 0.0)
         why = _robot_contact(scene) or (
             f"objects overlap by {depth * 1000:.0f} mm" if depth > MAX_PENETRATION else None)
         if why is None:
-            if offsets:  # shifted objects settle where they were put, as fixed states did
+            if offsets or turns:  # moved objects settle where they were put, as fixed states did
                 for _ in range(SETTLE_STEPS):
                     scene.step(HOLD)
             start = scene.sim.get_state().flatten()

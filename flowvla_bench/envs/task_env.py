@@ -55,8 +55,8 @@ class TaskSuiteEnv(gym.Env):
         variant: domain-shift variant, e.g. ``"lighting=darker,camera=alt1"``
             (``envs/variants.py``); ``reset(options={"variant": ...})`` overrides it for
             one episode. ``None`` or ``""`` is the base scene. The robustness factors
-            (``robot_init``, ``layout``, ``language``, ``sensor_noise``) are drawn per
-            episode from the task index, the init state and the level.
+            (``robot_init``, ``layout``, ``object_yaw``, ``language``, ``sensor_noise``) are
+            drawn per episode from the task index, the init state and the level.
 
     ``skip_images_next_step()`` makes the next ``step`` draw no image: its observation
     repeats the last frames (still inside ``observation_space``), and its

@@ -10,7 +10,8 @@ everything else, on top of the base scene's fixed initial state.
 
 The robustness factors (LIBERO-Plus / LIBERO-PRO style) are drawn per episode, from the
 task index, the init state and the level (``episode_rng``), never from global state:
-``robot_init`` and ``layout`` change the start state (``envs/perturbations.py``),
+``robot_init``, ``layout`` and ``object_yaw`` change the start state
+(``envs/perturbations.py``),
 ``language`` the instruction (``envs/instructions.py``), ``sensor_noise`` the camera poses
 and the pixels (``envs/sensor_noise.py``). The evaluation protocols are in
 ``envs/protocols.py``.
@@ -29,7 +30,7 @@ import numpy as np
 from flowvla_bench.envs import looks
 from flowvla_bench.envs.instructions import Rewording
 from flowvla_bench.envs.looks import BaseLooks, Look
-from flowvla_bench.envs.perturbations import ArmOffset, LayoutShift
+from flowvla_bench.envs.perturbations import ArmOffset, LayoutShift, ObjectTurn
 from flowvla_bench.envs.sensor_noise import SensorNoise
 
 if TYPE_CHECKING:
@@ -43,7 +44,7 @@ class Level:
     description: str
     look: Look | None = None  # a fixed edit of what physics never reads
     count: int = 0  # distractors: objects added to the task
-    start: ArmOffset | LayoutShift | None = None  # robot_init, layout: the start state
+    start: ArmOffset | LayoutShift | ObjectTurn | None = None  # the start state
     reword: Rewording | None = None  # language: the instruction
     sensor: SensorNoise | None = None  # sensor_noise: camera jitter and pixel noise
 
@@ -95,6 +96,12 @@ FACTORS: dict[str, dict[str, Level]] = {
         "small": Level("each object on a table region shifted 1.5-3 cm", start=LayoutShift(0.03)),
         "large": Level("each object on a table region shifted 3-6 cm", start=LayoutShift(0.06)),
     },
+    "object_yaw": {
+        "small": Level("each object on a table region turned 15-30 deg",
+                       start=ObjectTurn(np.radians(30), np.radians(15))),
+        "large": Level("each object on a table region at any yaw (the suites' placement "
+                       "before 06c19eb)", start=ObjectTurn(np.pi)),
+    },
     "language": {
         "paraphrase1": Level("the task's first hand-written paraphrase", reword=Rewording(0)),
         "paraphrase2": Level("the task's second hand-written paraphrase", reword=Rewording(1)),
@@ -110,7 +117,7 @@ FACTORS: dict[str, dict[str, Level]] = {
     },
 }
 # Not SimplerEnv's factors: envs/protocols.py evaluates them as the robustness protocol.
-ROBUSTNESS_FACTORS = ("robot_init", "layout", "language", "sensor_noise")
+ROBUSTNESS_FACTORS = ("robot_init", "layout", "object_yaw", "language", "sensor_noise")
 
 
 # --------------------------------------------------------------------------- parsing

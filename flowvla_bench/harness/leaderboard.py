@@ -251,8 +251,9 @@ def robustness_md(episodes: list[dict]) -> str:
     body = robustness_markdown(rows) if rows else (
         f"{NOT_RUN}: no records of `flowvla-bench run --protocol robustness` yet.")
     intro = ("LIBERO-Plus / LIBERO-PRO-style robustness axes (`docs/robustness.md`): the robot's "
-             "start pose, the object layout, the instruction's wording and sensor noise, each "
-             "level run on the same initial states as the base scene by `flowvla-bench run "
+             "start pose, the object layout, the objects' yaw, the instruction's wording and "
+             "sensor noise, each level run on the same initial states as the base scene by "
+             "`flowvla-bench run "
              "--protocol robustness`. The scripted expert reads the simulator's state, so "
              "only the physical axes can move it; random is the floor.")
     return page("Robustness", intro, body, episodes)
