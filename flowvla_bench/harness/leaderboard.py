@@ -169,9 +169,8 @@ def libero_md(df: pd.DataFrame, records: list[dict]) -> str:
              "then 10 no-op steps, then the suite's step limit. Avg is the mean of the four "
              f"suite success rates. An agent marked {JOINT} is one checkpoint trained on the "
              "demos of several suites at once (UniVLA and the paper train on all four); the "
-             "others are trained on each suite's demos alone. "
-             f"An agent marked {EARLIER} ran on "
-             "initial states the suite has since regenerated (before 06c19eb every object "
+             f"others are trained on each suite's demos alone. An agent marked {EARLIER} "
+             "ran on initial states the suite has since regenerated (before 06c19eb every object "
              "without a region yaw was placed at any yaw; now all at one, as in LIBERO); "
              "its numbers do not compare with the unmarked rows. " + CELL_NOTE)
     return page("LIBERO", intro, body, records)
@@ -253,8 +252,8 @@ def robustness_md(episodes: list[dict]) -> str:
     intro = ("LIBERO-Plus / LIBERO-PRO-style robustness axes (`docs/robustness.md`): the robot's "
              "start pose, the object layout, the objects' yaw, the instruction's wording and "
              "sensor noise, each level run on the same initial states as the base scene by "
-             "`flowvla-bench run "
-             "--protocol robustness`. The scripted expert reads the simulator's state, so "
+             "`flowvla-bench run --protocol robustness`. The scripted expert reads the "
+             "simulator's state, so "
              "only the physical axes can move it; random is the floor.")
     return page("Robustness", intro, body, episodes)
 

@@ -321,7 +321,7 @@ class BDDLScene(ManipulationEnv):
                                  f"({fact.predicate} {target}) clear of {sorted(placed)}") from exc
 
     def _sampler(self, obj: str, x_range, y_range, rng, yaw=FIXED_YAW) -> UniformRandomSampler:
-        """``yaw``: a region's ``(:yaw_rotation ((lo hi)))``; without one, the model's own."""
+        """``yaw``: a region's ``(:yaw_rotation ((lo hi)))``; without one, ``FIXED_YAW``."""
         return UniformRandomSampler(
             name=f"{obj}_sampler", mujoco_objects=self.entity(obj).model,
             x_range=x_range, y_range=y_range, rotation=yaw,
