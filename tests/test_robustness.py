@@ -114,6 +114,23 @@ def test_robot_init_turns_every_joint_and_starts_at_rest_clear_of_everything(env
         assert np.linalg.norm(pos - start_objects[name]) < MAX_DRIFT, f"{name} is not at rest"
 
 
+def table_objects(scene) -> list[str]:
+    on_table = [n for n, s in perturbations._supports(scene).items() if s == "main_table"]
+    assert on_table, "the task has objects on table regions"
+    return on_table
+
+
+def assert_objects_moved_alone(env, info, home, factor: str) -> None:
+    """The arm is where it was, the goal does not hold, and the objects are at rest."""
+    assert np.allclose(arm_qpos(env), home, atol=1e-6), f"{factor} moved the arm"
+    assert not info["success"] and not env.unwrapped.scene._check_success()
+    start = object_positions(env)
+    for _ in range(10):
+        env.step(HOLD)
+    for name, pos in object_positions(env).items():
+        assert np.linalg.norm(pos - start[name]) < MAX_DRIFT, f"{name} is not at rest"
+
+
 @pytest.mark.parametrize("level", list(FACTORS["layout"]))
 def test_layout_shifts_objects_within_reach_of_their_regions_at_rest_not_solved(env, level):
     env.reset(options={"init_state": 0})
@@ -123,17 +140,10 @@ def test_layout_shifts_objects_within_reach_of_their_regions_at_rest_not_solved(
     scene = env.unwrapped.scene
     moved = {n: np.linalg.norm(pos[:2] - objects[n][:2])
              for n, pos in object_positions(env).items()}
-    on_table = [n for n, s in perturbations._supports(scene).items() if s == "main_table"]
-    assert on_table, "the task has objects on table regions"
+    on_table = table_objects(scene)
     for n in on_table:  # set max_m/2..max_m away, then settled (a few mm)
         assert max_m / 2 - 0.005 < moved[n] < max_m + 0.005, f"{n} moved {moved[n]:.3f} m"
-    assert np.allclose(arm_qpos(env), home, atol=1e-6), "layout moved the arm"
-    assert not info["success"] and not scene._check_success()
-    start = object_positions(env)
-    for _ in range(10):
-        env.step(HOLD)
-    for name, pos in object_positions(env).items():
-        assert np.linalg.norm(pos - start[name]) < MAX_DRIFT, f"{name} is not at rest"
+    assert_objects_moved_alone(env, info, home, "layout")
 
 
 def object_yaws(env) -> dict[str, float]:
@@ -150,20 +160,13 @@ def test_object_yaw_turns_table_objects_where_they_stand_at_rest_not_solved(env,
     _, info = env.reset(options={"init_state": 0, "variant": f"object_yaw={level}"})
     turn = FACTORS["object_yaw"][level].start
     scene = env.unwrapped.scene
-    on_table = [n for n, s in perturbations._supports(scene).items() if s == "main_table"]
-    assert on_table, "the task has objects on table regions"
+    on_table = table_objects(scene)
     now = object_yaws(env)
     for n in on_table:  # turned min_rad..max_rad, then settled; it stays where it stood
         turned = abs(np.angle(np.exp(1j * (now[n] - yaws[n]))))
         assert turn.min_rad - 0.02 < turned < turn.max_rad + 0.02, f"{n} turned {turned:.2f}"
         assert np.linalg.norm(object_positions(env)[n][:2] - objects[n][:2]) < 0.005, n
-    assert np.allclose(arm_qpos(env), home, atol=1e-6), "object_yaw moved the arm"
-    assert not info["success"] and not scene._check_success()
-    start = object_positions(env)
-    for _ in range(10):
-        env.step(HOLD)
-    for name, pos in object_positions(env).items():
-        assert np.linalg.norm(pos - start[name]) < MAX_DRIFT, f"{name} is not at rest"
+    assert_objects_moved_alone(env, info, home, "object_yaw")
 
 
 @pytest.mark.parametrize("factor", ["robot_init", "layout", "object_yaw"])
