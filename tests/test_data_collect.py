@@ -54,7 +54,8 @@ def _collect_cmd(out: Path, demos: int) -> list[str]:
 
 @pytest.fixture(scope="module")
 def killed_and_resumed(tmp_path_factory):
-    """Kill a real collection with SIGKILL after its first demo, then rerun it."""
+    """Kill a real collection's driver with SIGKILL after its first demo, check its worker
+    exits too, then rerun it."""
     out = tmp_path_factory.mktemp("collect")
     config = CollectConfig(suite=SUITE, demos_per_task=3, out=str(out), tasks=(0,),
                            camera_size=64)
@@ -65,14 +66,34 @@ def killed_and_resumed(tmp_path_factory):
     while time.time() < deadline and not list(parts.glob("demo_*.hdf5")):
         assert proc.poll() is None, "collection ended before it could be killed"
         time.sleep(0.2)
-    os.killpg(proc.pid, signal.SIGKILL)  # the whole process group: driver and worker
+    os.kill(proc.pid, signal.SIGKILL)  # the driver alone: its worker must not outlive it
     proc.wait()
+    deadline = time.time() + 30
+    while time.time() < deadline and _live_in_group(proc.pid):
+        time.sleep(0.2)
+    orphans = _live_in_group(proc.pid)
+    if orphans:
+        os.killpg(proc.pid, signal.SIGKILL)
+    assert not orphans, f"collect workers {orphans} outlived their killed driver by 30 s"
     finished = {p.name: _actions(p) for p in parts.glob("demo_*.hdf5")}
     assert finished, "no demo finished within the deadline"
     assert not task_file(config, 0).exists(), "killed before the merge"
     rerun = subprocess.run(_collect_cmd(out, 3), capture_output=True, text=True, timeout=600)
     assert rerun.returncode == 0, rerun.stderr[-2000:]
     return config, finished, rerun.stdout
+
+
+def _live_in_group(pgid: int) -> list[int]:
+    """Processes of process group ``pgid`` that are not zombies (from /proc)."""
+    live = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue  # exited while we looked
+        if int(fields[2]) == pgid and fields[0] != "Z":
+            live.append(int(stat.parent.name))
+    return live
 
 
 def _actions(part: Path) -> np.ndarray:

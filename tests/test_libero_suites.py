@@ -158,6 +158,10 @@ def test_from_bddl_builds_a_libero_dialect_file(tmp_path, monkeypatch):
     # a call for more states never reads the 2-state file
     two, fifty = (bddl_file_suite(path, init_states=n).init_states_file(0) for n in (2, 50))
     assert two.exists() and fifty != two and not fifty.exists()
+    # states made under another placement rule are never read as this one's
+    with monkeypatch.context() as patch:
+        patch.setattr("flowvla_bench.sim.scene.FIXED_YAW", (0.0, 0.0))
+        assert bddl_file_suite(path, init_states=2).init_states_file(0) != two
     # a stale cache (made for another model) is remade, not an error with a fix for suites
     with np.load(two) as f:
         states = f["states"]

@@ -23,6 +23,8 @@ import logging
 import multiprocessing
 import os
 import tempfile
+import threading
+import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -443,6 +445,18 @@ def merge_task(config: CollectConfig, task: int) -> dict[str, Any] | None:
             "attempted": sorted(attempted)}
 
 
+def _exit_with(parent: int) -> None:
+    """Pool initializer: a worker whose driver is gone (SIGKILL included) exits, instead of
+    waiting on the pool's task queue for ever. Parts are written atomically, so a worker cut
+    off mid-episode leaves nothing half-written."""
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-driver", daemon=True).start()
+
+
 def collect(config: CollectConfig, progress: bool = True) -> list[dict[str, Any]]:
     """Collect every missing episode, then merge each task; one summary per task."""
     suite = get_suite(config.suite)
@@ -462,7 +476,8 @@ def collect(config: CollectConfig, progress: bool = True) -> list[dict[str, Any]
                    disable=not progress)
         ctx = multiprocessing.get_context("spawn")  # no GL state or env crosses a fork
         kept = 0
-        with ProcessPoolExecutor(min(config.workers, len(jobs)), mp_context=ctx) as pool:
+        with ProcessPoolExecutor(min(config.workers, len(jobs)), mp_context=ctx,
+                                 initializer=_exit_with, initargs=(os.getpid(),)) as pool:
             futures = [pool.submit(collect_one, config, t, j) for t, j in jobs]
             for done, fut in enumerate(as_completed(futures), 1):
                 r = fut.result()

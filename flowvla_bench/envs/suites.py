@@ -83,8 +83,11 @@ class Suite:
                 for t in arg.split(",")]
 
     def init_states_file(self, index: int) -> Path:
-        if self.files:  # never write beside a user's file: a cache keyed by the file's text
-            text = self.task_files[index].read_bytes()  # and by how many states it holds
+        if self.files:  # never write beside a user's file: a cache keyed by the file's text,
+            # the placement rule that made the states and how many states it holds
+            from flowvla_bench.sim.scene import FIXED_YAW  # robosuite: only when needed
+
+            text = self.task_files[index].read_bytes() + repr(FIXED_YAW).encode()
             digest = hashlib.sha1(text).hexdigest()[:16]
             name = f"{self.task_files[index].stem}-{digest}-{self.init_states_per_task}.npz"
             return cache_dir() / "init_states" / name
