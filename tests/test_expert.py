@@ -36,9 +36,9 @@ def test_every_object_is_graspable(drawer_scene, spatial, drawer_index, obj):
 
 
 # Initial states the LiberoLong experts used to fail: the hand knocking a moka pot over on
-# its way to the knob (T08/1), the wrist at its limit (T08/11), a second pot's handle hitting
-# the first (T08/15), the open fingers wedging the basket's wall (T01/8), no room left for
-# the butter (T01/18).
+# its way to the knob (T08/1, when T08's stove still started off), the wrist at its limit
+# (T08/11), a second pot's handle hitting the first (T08/15), the open fingers wedging the
+# basket's wall (T01/8), no room left for the butter (T01/18).
 @pytest.mark.parametrize(("task", "state"), [(8, 1), (8, 11), (8, 15), (1, 8), (1, 18)])
 def test_long_expert_solves_formerly_failing_states(scripted_episodes, task, state):
     (result,) = scripted_episodes("libero_long", task, [state])
