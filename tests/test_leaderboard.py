@@ -138,19 +138,25 @@ def test_robustness_runs_go_to_their_own_page_paired_with_their_base(tmp_path):
 
 
 def test_runs_on_regenerated_init_states_get_their_own_row(tmp_path):
-    """A record of states the suite no longer ships is never averaged with the current ones."""
+    """A record of states the suite no longer ships is never averaged with the current ones,
+    nor with a record of another earlier set."""
     from flowvla_bench.envs.suites import get_suite
 
     now = get_suite("libero_object").init_states_digest()
     write(tmp_path, "bc.jsonl",
           [episode("bc", "libero_object", 0, i, True, init_states=now) for i in range(4)]
           + [episode("bc", "libero_object", 0, i, False, init_states="0123456789abcdef")
+             for i in range(4)]
+          + [episode("bc", "libero_object", 0, i, i < 2, init_states="fedcba9876543210")
              for i in range(4)])
     build(tmp_path)
     rows = [line for line in (tmp_path / "libero.md").read_text().splitlines()
             if line.startswith("| bc")]
     assert any(line.startswith("| bc | not run | 100.0% [") for line in rows), rows
-    assert any(line.startswith(f"| bc {leaderboard.EARLIER} | not run | 0.0% [")
+    # and two earlier sets of states are never pooled with each other either
+    assert any(line.startswith("| bc (earlier states 01234567) | not run | 0.0% [")
+               for line in rows), rows
+    assert any(line.startswith("| bc (earlier states fedcba98) | not run | 50.0% [")
                for line in rows), rows
 
 

@@ -44,7 +44,7 @@ from flowvla_bench.harness.tables import (
 
 NOT_RUN = "not run"
 JOINT = "(joint)"
-EARLIER = "(earlier states)"
+EARLIER = "(earlier states {})"  # the first 8 characters of the digest they ran on
 LIBERO_SUITES = {"libero_spatial": "Spatial", "libero_object": "Object",
                  "libero_goal": "Goal", "libero_long": "Long"}
 EPISODE_REQUIRED = ("suite", "task_index", "trial", "success", "steps")
@@ -169,10 +169,12 @@ def libero_md(df: pd.DataFrame, records: list[dict]) -> str:
              "then 10 no-op steps, then the suite's step limit. Avg is the mean of the four "
              f"suite success rates. An agent marked {JOINT} is one checkpoint trained on the "
              "demos of several suites at once (UniVLA and the paper train on all four); the "
-             f"others are trained on each suite's demos alone. An agent marked {EARLIER} "
-             "ran on initial states the suite has since regenerated (before 06c19eb every object "
-             "without a region yaw was placed at any yaw; now all at one, as in LIBERO); "
-             "its numbers do not compare with the unmarked rows. " + CELL_NOTE)
+             "others are trained on each suite's demos alone. An agent marked "
+             f"{EARLIER.format('D')} ran on initial states the suite has since regenerated, "
+             "D being the start of their digest (the run records' `init_states`): before "
+             "06c19eb every object without a region yaw was placed at any yaw (now all at one, "
+             "as in LIBERO), and before da60f07 LiberoLong T08's stove started off (now on, as "
+             "in LIBERO). Its numbers do not compare with the unmarked rows. " + CELL_NOTE)
     return page("LIBERO", intro, body, records)
 
 
@@ -287,10 +289,11 @@ def on_earlier_states(record: dict[str, Any]) -> bool:
 def row_agent(record: dict[str, Any]) -> str:
     """The row a record goes in: its agent, marked ``(joint)`` when the checkpoint was trained
     on the demos of several suites at once (as the paper's LIBERO models are), and
-    ``(earlier states)`` when it ran on initial states that have since been regenerated."""
+    ``(earlier states D)`` when it ran on initial states that have since been regenerated
+    (one row per set of states, so two earlier sets are never pooled)."""
     joint = len(record.get("train_suites") or []) > 1
-    marks = [JOINT] * joint + [EARLIER] * on_earlier_states(record)
-    return " ".join([record["agent"], *marks])
+    earlier = [EARLIER.format(record["init_states"][:8])] if on_earlier_states(record) else []
+    return " ".join([record["agent"], *[JOINT] * joint, *earlier])
 
 
 def _selected(records: list[dict], keep: Callable[[dict], bool]) -> list[dict]:
