@@ -154,9 +154,9 @@ def test_runs_on_regenerated_init_states_get_their_own_row(tmp_path):
             if line.startswith("| bc")]
     assert any(line.startswith("| bc | not run | 100.0% [") for line in rows), rows
     # and two earlier sets of states are never pooled with each other either
-    assert any(line.startswith("| bc (earlier states 01234567) | not run | 0.0% [")
+    assert any(line.startswith("| bc (states before 01234567) | not run | 0.0% [")
                for line in rows), rows
-    assert any(line.startswith("| bc (earlier states fedcba98) | not run | 50.0% [")
+    assert any(line.startswith("| bc (states before fedcba98) | not run | 50.0% [")
                for line in rows), rows
 
 

@@ -44,7 +44,13 @@ from flowvla_bench.harness.tables import (
 
 NOT_RUN = "not run"
 JOINT = "(joint)"
-EARLIER = "(earlier states {})"  # the first 8 characters of the digest they ran on
+# States a suite shipped once (``init_states`` digests), by the commit that replaced them:
+# records of one generation share a row, and two generations are never pooled.
+SUPERSEDED_STATES = {
+    "06c19eb": ("4dd04eafec7b23ea", "b928f0751b59c049", "67c884d1129b1cb9", "d2f617024cdc932b"),
+    "da60f07": ("1443ef3fad776e71",),  # LiberoLong T08's stove started off
+}
+EARLIER = "(states before {})"
 LIBERO_SUITES = {"libero_spatial": "Spatial", "libero_object": "Object",
                  "libero_goal": "Goal", "libero_long": "Long"}
 EPISODE_REQUIRED = ("suite", "task_index", "trial", "success", "steps")
@@ -170,11 +176,10 @@ def libero_md(df: pd.DataFrame, records: list[dict]) -> str:
              f"suite success rates. An agent marked {JOINT} is one checkpoint trained on the "
              "demos of several suites at once (UniVLA and the paper train on all four); the "
              "others are trained on each suite's demos alone. An agent marked "
-             f"{EARLIER.format('D')} ran on initial states the suite has since regenerated, "
-             "D being the start of their digest (the run records' `init_states`): before "
+             f"{EARLIER.format('C')} ran on initial states that commit C regenerated: before "
              "06c19eb every object without a region yaw was placed at any yaw (now all at one, "
-             "as in LIBERO), and before da60f07 LiberoLong T08's stove started off (now on, as "
-             "in LIBERO). Its numbers do not compare with the unmarked rows. " + CELL_NOTE)
+             "as in LIBERO); before da60f07 LiberoLong T08's stove started off (now on, as in "
+             "LIBERO). Its numbers do not compare with the unmarked rows. " + CELL_NOTE)
     return page("LIBERO", intro, body, records)
 
 
@@ -289,10 +294,14 @@ def on_earlier_states(record: dict[str, Any]) -> bool:
 def row_agent(record: dict[str, Any]) -> str:
     """The row a record goes in: its agent, marked ``(joint)`` when the checkpoint was trained
     on the demos of several suites at once (as the paper's LIBERO models are), and
-    ``(earlier states D)`` when it ran on initial states that have since been regenerated
-    (one row per set of states, so two earlier sets are never pooled)."""
+    ``(states before C)`` when it ran on initial states that commit C replaced (an unknown
+    digest D: ``(states before D)``, D its first 8 characters), one row per generation."""
     joint = len(record.get("train_suites") or []) > 1
-    earlier = [EARLIER.format(record["init_states"][:8])] if on_earlier_states(record) else []
+    earlier = []
+    if on_earlier_states(record):
+        ran = record["init_states"]
+        earlier = [EARLIER.format(next((c for c, ds in SUPERSEDED_STATES.items() if ran in ds),
+                                       ran[:8]))]
     return " ".join([record["agent"], *[JOINT] * joint, *earlier])
 
 
