@@ -148,6 +148,8 @@ def test_runs_on_regenerated_init_states_get_their_own_row(tmp_path):
           + [episode("bc", "libero_object", 0, i, False, init_states="0123456789abcdef")
              for i in range(4)]
           + [episode("bc", "libero_object", 0, i, i < 2, init_states="fedcba9876543210")
+             for i in range(4)]
+          + [episode("bc", "libero_object", 0, i, i < 1, init_states="b928f0751b59c049")
              for i in range(4)])
     build(tmp_path)
     rows = [line for line in (tmp_path / "libero.md").read_text().splitlines()
@@ -157,6 +159,9 @@ def test_runs_on_regenerated_init_states_get_their_own_row(tmp_path):
     assert any(line.startswith("| bc (states before 01234567) | not run | 0.0% [")
                for line in rows), rows
     assert any(line.startswith("| bc (states before fedcba98) | not run | 50.0% [")
+               for line in rows), rows
+    # a set the suite once shipped is named by the commit that replaced it
+    assert any(line.startswith("| bc (states before 06c19eb) | not run | 25.0% [")
                for line in rows), rows
 
 
