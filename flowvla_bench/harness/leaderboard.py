@@ -50,6 +50,7 @@ SUPERSEDED_STATES = {
     "06c19eb": ("4dd04eafec7b23ea", "b928f0751b59c049", "67c884d1129b1cb9", "d2f617024cdc932b"),
     "da60f07": ("1443ef3fad776e71",),  # LiberoLong T08's stove started off
 }
+REPLACED_BY = {digest: commit for commit, ds in SUPERSEDED_STATES.items() for digest in ds}
 EARLIER = "(states before {})"
 LIBERO_SUITES = {"libero_spatial": "Spatial", "libero_object": "Object",
                  "libero_goal": "Goal", "libero_long": "Long"}
@@ -297,11 +298,8 @@ def row_agent(record: dict[str, Any]) -> str:
     ``(states before C)`` when it ran on initial states that commit C replaced (an unknown
     digest D: ``(states before D)``, D its first 8 characters), one row per generation."""
     joint = len(record.get("train_suites") or []) > 1
-    earlier = []
-    if on_earlier_states(record):
-        ran = record["init_states"]
-        earlier = [EARLIER.format(next((c for c, ds in SUPERSEDED_STATES.items() if ran in ds),
-                                       ran[:8]))]
+    ran = record.get("init_states") or ""
+    earlier = [EARLIER.format(REPLACED_BY.get(ran, ran[:8]))] * on_earlier_states(record)
     return " ".join([record["agent"], *[JOINT] * joint, *earlier])
 
 
