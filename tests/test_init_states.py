@@ -40,3 +40,20 @@ def test_generation_is_deterministic(drawer_scene):
     b, _ = generate_init_states(drawer_scene, 2, seed=11)
     assert np.array_equal(a, b)
     assert len(task_digest(drawer_scene)) == 16
+
+
+def test_suite_digest_sees_a_moved_fixture(spatial, monkeypatch, tmp_path):
+    """A fixture's pose lives in the model, not in the state vector: states made for a
+    different layout (the file's task digest) give the suite another digest."""
+    from flowvla_bench.envs.suites import Suite
+
+    copies = []
+    for index in range(len(spatial.task_files)):
+        copies.append(tmp_path / f"{index}.npz")
+        copies[-1].write_bytes(spatial.init_states_file(index).read_bytes())
+    monkeypatch.setattr(Suite, "init_states_file", lambda self, index: copies[index])
+    before = spatial.init_states_digest()
+    with np.load(copies[3]) as f:
+        states, seed = f["states"], f["seed"]
+    np.savez_compressed(copies[3], states=states, digest="0123456789abcdef", seed=seed)
+    assert spatial.init_states_digest() != before

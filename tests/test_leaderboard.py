@@ -165,6 +165,23 @@ def test_runs_on_regenerated_init_states_get_their_own_row(tmp_path):
                for line in rows), rows
 
 
+def test_a_digest_made_blind_to_the_layout_counts_as_the_same_states(tmp_path):
+    """Records whose digest hashed the state vectors alone (before 472686a) share the row of
+    today's records when 472686a left their suite's states and layout alone."""
+    from flowvla_bench.envs.suites import get_suite
+    from flowvla_bench.harness.leaderboard import LAYOUT_BLIND
+
+    now = get_suite("libero_object").init_states_digest()
+    blind = next(old for old, new in LAYOUT_BLIND.items() if new == now)
+    write(tmp_path, "bc.jsonl",
+          [episode("bc", "libero_object", 0, i, True, init_states=now) for i in range(2)]
+          + [episode("bc", "libero_object", 0, i, i < 1, init_states=blind) for i in range(2, 4)])
+    build(tmp_path)
+    rows = [line for line in (tmp_path / "libero.md").read_text().splitlines()
+            if line.startswith("| bc")]
+    assert rows[0].startswith("| bc | not run | 50.0% [") and "states before" not in str(rows)
+
+
 def test_leaderboard_cli_build_then_check(board, capsys):
     main(["leaderboard", "check", "--root", str(board)])
     assert "passed" in capsys.readouterr().out

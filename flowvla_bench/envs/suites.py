@@ -94,8 +94,10 @@ class Suite:
         return self.task_files[index].with_suffix(".init.npz")
 
     def init_states_digest(self) -> str | None:
-        """A hash of every task's stored initial states (None if some are not made yet):
-        run records carry it, so runs on other states are never counted together."""
+        """A hash of every task's stored initial states and of the task and layout each was
+        made for (the file's ``digest``: a fixture's pose is in the model, not in the state
+        vector), None if some are not made yet: run records carry it, so runs on other
+        states are never counted together."""
         h = hashlib.sha256()
         for index in range(len(self.task_files)):
             path = self.init_states_file(index)
@@ -103,6 +105,7 @@ class Suite:
                 return None
             with np.load(path, allow_pickle=False) as f:
                 h.update(np.ascontiguousarray(f["states"]).tobytes())
+                h.update(str(f["digest"]).encode())
         return h.hexdigest()[:16]
 
 

@@ -49,8 +49,15 @@ JOINT = "(joint)"
 SUPERSEDED_STATES = {
     "06c19eb": ("4dd04eafec7b23ea", "b928f0751b59c049", "67c884d1129b1cb9", "d2f617024cdc932b"),
     "da60f07": ("1443ef3fad776e71",),  # LiberoLong T08's stove started off
+    "472686a": ("b231cf2b7c0b0a8c",),  # LiberoLong T09's microwave hid the mugs
 }
 REPLACED_BY = {digest: commit for commit, ds in SUPERSEDED_STATES.items() for digest in ds}
+# Until 472686a a digest hashed the state vectors alone, blind to where the fixtures stand:
+# the suites whose states and layout that commit left alone, old digest -> today's.
+LAYOUT_BLIND = {"eec2554a3ead0d8e": "b4c166bf58da15fb", "288582ceaff94d80": "187cd24d9ac7b187",
+                "0498504124535393": "7338a043786eccc9", "eebec9e5735e05e4": "d3985178476fb118",
+                "e612c85d1cbeeff4": "1714fdff2632fdfa", "1c4a51d02b486318": "0da60bfb88725338",
+                "da91fad7eb6e78be": "1ecb324146ad2051"}
 EARLIER = "(states before {})"
 LIBERO_SUITES = {"libero_spatial": "Spatial", "libero_object": "Object",
                  "libero_goal": "Goal", "libero_long": "Long"}
@@ -180,7 +187,9 @@ def libero_md(df: pd.DataFrame, records: list[dict]) -> str:
              f"{EARLIER.format('C')} ran on initial states that commit C regenerated: before "
              "06c19eb every object without a region yaw was placed at any yaw (now all at one, "
              "as in LIBERO); before da60f07 LiberoLong T08's stove started off (now on, as in "
-             "LIBERO). Its numbers do not compare with the unmarked rows. " + CELL_NOTE)
+             "LIBERO); before 472686a LiberoLong T09's microwave stood between the agent view "
+             "and the mugs (now at the side, as in LIBERO). Its numbers do not compare with "
+             "the unmarked rows. " + CELL_NOTE)
     return page("LIBERO", intro, body, records)
 
 
@@ -289,7 +298,7 @@ def on_earlier_states(record: dict[str, Any]) -> bool:
     """The record ran on initial states its suite no longer has (a record without the field
     is taken to be on the current ones)."""
     ran = record.get("init_states")
-    return bool(ran) and ran != current_init_states(record.get("suite", ""))
+    return bool(ran) and LAYOUT_BLIND.get(ran, ran) != current_init_states(record.get("suite", ""))
 
 
 def row_agent(record: dict[str, Any]) -> str:
