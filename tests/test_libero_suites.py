@@ -31,6 +31,35 @@ def _run_expert(scene: BDDLScene, steps: int) -> bool:
     return False
 
 
+MIN_VISIBLE_PIXELS = 20  # at 128², of each movable object of interest (the least is ~50)
+
+
+@pytest.mark.parametrize("suite", ["libero_spatial", "libero_object", "libero_goal",
+                                   "libero_long"])
+def test_the_agent_view_sees_every_object_of_interest_at_reset(suite):
+    """A fixture between the agent camera and an object leaves a policy blind to it (T09's
+    microwave hid both mugs until 472686a)."""
+    from flowvla_bench.sim.rendering import SceneRenderer
+
+    hidden = []
+    for task in range(len(get_suite(suite).task_files)):
+        scene = _scene_at(suite, task)
+        try:
+            renderer = SceneRenderer(scene.mj_model, scene.mj_data, 128, 128)
+            _, body = renderer.render_depth_and_bodies("agentview")
+            owner = np.full(scene.mj_model.nbody, -3)
+            owner[scene.mj_model.geom_bodyid] = scene.geom_owner
+            seen = owner[np.maximum(body, 0)][body >= 0]
+            hidden += [f"T{task:02d} {name}: {np.sum(seen == scene.owner_index(name))} px"
+                       for name in scene.task.obj_of_interest
+                       if not scene.entities[name].info.fixture
+                       and np.sum(seen == scene.owner_index(name)) < MIN_VISIBLE_PIXELS]
+            renderer.close()
+        finally:
+            scene.close()
+    assert not hidden, hidden
+
+
 def test_drawer_opened_by_the_expert_reads_open():
     scene = _scene_at("libero_goal", 0)  # open the middle drawer of the cabinet
     try:
