@@ -6,6 +6,8 @@ Two measurements, each printed as a table and written to ``--json``:
    held-out demo, in order (its own history, as in an episode), and the first ``k`` steps of
    its chunk are compared with the expert's next ``k`` actions: mean absolute error of the
    translation, rotation and gripper dimensions, over all demos and per task.
+   ``--first-keyframes 1`` compares the first chunk alone, where every task starts from the
+   same home pose and only the scene and the instruction tell the tasks apart.
 2. **Instruction sensitivity** (FlowVLA checkpoints): the teacher-forced stage-2 action
    cross-entropy with the demo's own instruction, with another task's (task ``i + 3``) and
    with none. A policy that reads the instruction loses much more from the wrong one.
@@ -35,8 +37,9 @@ from flowvla_bench.models.flowvla.model import load_checkpoint, load_tokenizer, 
 from flowvla_bench.provenance import provenance
 
 
-def action_error(agent, files: list[Path], chunk: int) -> dict:
-    """Mean |a - a_expert| per action dimension, over all keyframes and per task."""
+def action_error(agent, files: list[Path], chunk: int, first: int | None = None) -> dict:
+    """Mean |a - a_expert| per action dimension, over all keyframes (the first ``first`` of
+    each demo, if given) and per task."""
     per_task = {}
     for path in tqdm(files, desc="action error", leave=False):
         with h5py.File(path, "r") as f:
@@ -49,7 +52,7 @@ def action_error(agent, files: list[Path], chunk: int) -> dict:
                 views = {k: read(f, f"{base}/obs/{k}") for k in ("agentview_rgb",
                                                                  "eye_in_hand_rgb")}
                 agent.reset(instruction, {"seed": 0, "task_index": 0})
-                for t, start in enumerate(kf):
+                for t, start in enumerate(kf[:first]):
                     if start + chunk > len(actions):
                         break
                     obs = {k: v[t] for k, v in views.items()} | {"proprio": proprio[start]}
@@ -105,6 +108,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--agent", action="append", required=True, metavar="NAME=CHECKPOINT",
                    help="an agent spec and its checkpoint (repeatable)")
     p.add_argument("--chunk", type=int, default=10, help="steps compared per keyframe")
+    p.add_argument("--first-keyframes", type=int, default=None, metavar="N",
+                   help="compare only each demo's first N keyframes (default: all)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--json", help="write the results here")
     args = p.parse_args(argv)
@@ -117,7 +122,8 @@ def main(argv: list[str] | None = None) -> None:
         name, checkpoint = item.split("=", 1)
         spec = load_spec(name, checkpoint=checkpoint)
         row = {"agent": name, "checkpoint": checkpoint, "checkpoint_hash": spec.checkpoint_hash(),
-               "action_error": action_error(build_agent(spec), files, args.chunk)}
+               "action_error": action_error(build_agent(spec), files, args.chunk,
+                                            args.first_keyframes)}
         if spec.cls.endswith(":FlowVLAPolicy"):
             row["instruction_ce"] = instruction_sensitivity(Path(checkpoint), files)
         results.append(row)
@@ -127,11 +133,17 @@ def main(argv: list[str] | None = None) -> None:
                                                                  "gripper")),
           " / ".join(f"{r['instruction_ce'][k]:.3f}" for k in ("own", "other", "none"))
           if "instruction_ce" in r else "—"] for r in results]))
+    for r in results:
+        print(f"\n{r['agent']} per task\n" + markdown_table(
+            ["task", "translation L1", "rotation L1", "gripper L1"],
+            [[task, *(f"{e[k]:.3f}" for k in ("translation", "rotation", "gripper"))]
+             for task, e in r["action_error"]["per_task"].items()]))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         command = "python " + " ".join(shlex.quote(a) for a in sys.argv)
         Path(args.json).write_text(json.dumps({"command": command, "data": args.data,
                                                "chunk": args.chunk,
+                                               "first_keyframes": args.first_keyframes,
                                                "results": results, **provenance()}, indent=2))
 
 
