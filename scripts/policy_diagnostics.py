@@ -49,8 +49,9 @@ def action_error(agent, files: list[Path], chunk: int, first: int | None = None)
                 base = f"data/{name}"
                 actions, kf = read(f, f"{base}/actions"), read(f, f"{base}/obs/keyframe_index")
                 proprio = np.concatenate([read(f, f"{base}/obs/{k}") for k in D.PROPRIO_KEYS], 1)
-                views = {k: read(f, f"{base}/obs/{k}") for k in ("agentview_rgb",
-                                                                 "eye_in_hand_rgb")}
+                rows = None if first is None else slice(0, first)  # frames of kf[:first]
+                views = {k: read(f, f"{base}/obs/{k}", rows) for k in ("agentview_rgb",
+                                                                       "eye_in_hand_rgb")}
                 agent.reset(instruction, {"seed": 0, "task_index": 0})
                 for t, start in enumerate(kf[:first]):
                     if start + chunk > len(actions):

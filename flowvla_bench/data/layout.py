@@ -105,13 +105,13 @@ def require(f: h5py.File, key: str) -> h5py.Dataset | h5py.Group:
                            "truncated or corrupt") from exc
 
 
-def read(f: h5py.File, key: str) -> np.ndarray:
-    """Read a whole dataset with errors naming the file and key."""
+def read(f: h5py.File, key: str, rows: slice | None = None) -> np.ndarray:
+    """Read a dataset (whole, or only ``rows``) with errors naming the file and key."""
     ds = require(f, key)
     if not isinstance(ds, h5py.Dataset):
         raise DatasetError(f"{f.filename}: '{key}' is a group, expected a dataset")
     try:
-        return ds[()]
+        return ds[()] if rows is None else ds[rows]
     except (OSError, RuntimeError) as exc:
         raise DatasetError(f"{f.filename}: key '{key}' is unreadable ({exc}); the file may be "
                            "truncated or corrupt") from exc
