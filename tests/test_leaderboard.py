@@ -166,7 +166,7 @@ def test_runs_on_regenerated_init_states_get_their_own_row(tmp_path):
 
 
 def test_a_digest_made_blind_to_the_layout_counts_as_the_same_states(tmp_path):
-    """Records whose digest hashed the state vectors alone (before 472686a) share the row of
+    """Records whose digest hashed the state vectors alone (before 7b90047) share the row of
     today's records when 472686a left their suite's states and layout alone."""
     from flowvla_bench.envs.suites import get_suite
     from flowvla_bench.harness.leaderboard import LAYOUT_BLIND

@@ -52,7 +52,7 @@ SUPERSEDED_STATES = {
     "472686a": ("b231cf2b7c0b0a8c",),  # LiberoLong T09's microwave hid the mugs
 }
 REPLACED_BY = {digest: commit for commit, ds in SUPERSEDED_STATES.items() for digest in ds}
-# Until 472686a a digest hashed the state vectors alone, blind to where the fixtures stand:
+# Until 7b90047 a digest hashed the state vectors alone, blind to where the fixtures stand:
 # the suites whose states and layout that commit left alone, old digest -> today's.
 LAYOUT_BLIND = {"eec2554a3ead0d8e": "b4c166bf58da15fb", "288582ceaff94d80": "187cd24d9ac7b187",
                 "0498504124535393": "7338a043786eccc9", "eebec9e5735e05e4": "d3985178476fb118",
