@@ -114,6 +114,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--json", help="write the results here")
     args = p.parse_args(argv)
+    if args.first_keyframes is not None and args.first_keyframes < 1:
+        p.error(f"--first-keyframes must be >= 1 (or left out for all), got {args.first_keyframes}")
     torch.set_num_threads(args.threads)
     files = demo_files(args.data)
     results = []

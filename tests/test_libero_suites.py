@@ -44,8 +44,8 @@ def test_the_agent_view_sees_every_object_of_interest_at_reset(suite):
     hidden = []
     for task in range(len(get_suite(suite).task_files)):
         scene = _scene_at(suite, task)
+        renderer = SceneRenderer(scene.mj_model, scene.mj_data, 128, 128)
         try:
-            renderer = SceneRenderer(scene.mj_model, scene.mj_data, 128, 128)
             _, body = renderer.render_depth_and_bodies("agentview")
             owner = np.full(scene.mj_model.nbody, -3)
             owner[scene.mj_model.geom_bodyid] = scene.geom_owner
@@ -54,8 +54,8 @@ def test_the_agent_view_sees_every_object_of_interest_at_reset(suite):
                        for name in scene.task.obj_of_interest
                        if not scene.entities[name].info.fixture
                        and np.sum(seen == scene.owner_index(name)) < MIN_VISIBLE_PIXELS]
-            renderer.close()
         finally:
+            renderer.close()
             scene.close()
     assert not hidden, hidden
 
