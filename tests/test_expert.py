@@ -127,6 +127,32 @@ def test_expert_v3_turns_to_the_grasp_yaw_only_above_the_object():
             assert turned.max() < 2, "v3 keeps its yaw until the hand is over the box"
 
 
+def test_expert_v4_pushes_the_plate_without_lifting_it():
+    """LiberoGoal T05 "push the plate to the front of the stove": v2 carries the plate by its
+    rim; v4 slides it there with the closed fingers, the plate never off the table."""
+    from flowvla_bench.envs.task_env import TaskSuiteEnv
+    from flowvla_bench.experts.skills import PickPlace, Push
+
+    for version, skill_type in ((2, PickPlace), (4, Push)):
+        env = TaskSuiteEnv(suite="libero_goal", task=5, obs_mode="proprio")
+        try:
+            env.reset(options={"init_state": 1})
+            expert = ScriptedExpert(env.scene, version=version)
+            expert.act()
+            assert isinstance(expert._skill, skill_type), f"v{version}: {expert._skill}"
+            start_z, highest, success = env.scene.body_pos("plate_1")[2], 0.0, False
+            for _ in range(env.suite.max_episode_steps):
+                _, _, terminated, _, info = env.step(expert.act())
+                highest = max(highest, env.scene.body_pos("plate_1")[2] - start_z)
+                if terminated:
+                    success = bool(info["success"])
+                    break
+        finally:
+            env.close()
+        assert success, f"v{version} failed the task"
+        assert (highest < 0.005) == (version == 4), f"v{version} raised the plate {highest} m"
+
+
 def test_unknown_expert_version_is_refused(drawer_scene):
-    with pytest.raises(ValueError, match="expert version 4.*valid: 1, 2, 3"):
-        ScriptedExpert(drawer_scene, version=4)
+    with pytest.raises(ValueError, match="expert version 5.*valid: 1, 2, 3, 4"):
+        ScriptedExpert(drawer_scene, version=5)

@@ -111,7 +111,8 @@ def add_commands(sub) -> None:
     p.add_argument("--expert-version", type=int, default=2,
                    help="2: a close ends when the fingers are still and the lift ramps up; "
                         "3: 2, with a pick's turn to its grasp yaw put off until the hand is "
-                        "over the object; 1: the fixed 10-step close of datasets made before")
+                        "over the object; 4: 2, pushing where the instruction says push; 1: "
+                        "the fixed 10-step close of datasets made before")
     p.set_defaults(func=cmd_collect)
 
     p = sub.add_parser("flow", help="add optical flow and flow maps to datasets, or compare")

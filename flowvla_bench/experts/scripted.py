@@ -20,6 +20,10 @@ Expert version 3 is version 2 with the gripper's turn to a pick's grasp yaw put 
 the hand is above the object (``LATE_TURN_RADIUS``): v2 turns from the first step, when the
 turn's direction depends on the object's yaw, a few pixels in the agent view, and a policy
 learns to turn only once it already is turning; above the object the wrist camera shows it.
+
+Expert version 4 is version 2 with ``Push`` for a task whose instruction says "push": the
+closed fingers slide the object over the table into the goal region, where v2 picks it up
+by its rim (a plate's rim is a 1.2 cm target the policies never learned to hit).
 """
 
 from __future__ import annotations
@@ -40,10 +44,11 @@ from flowvla_bench.experts.skills import (
     Door,
     Drawer,
     PickPlace,
+    Push,
     Skill,
     TurnKnob,
 )
-from flowvla_bench.sim.bddl import Fact
+from flowvla_bench.sim.bddl import TABLE, Fact
 from flowvla_bench.sim.scene import BDDLScene
 
 KP_POS, KP_ROT = 20.0, 2.0
@@ -91,6 +96,8 @@ class ScriptedExpert:
         """The skill that makes ``fact`` hold, or None when it already holds."""
         from flowvla_bench.sim.predicates import holds
 
+        if fact.predicate == "On" and self._pushes(fact):
+            return Push(self.scene, *fact.args, version=self.version)
         if fact.predicate in ("On", "In"):
             return PickPlace(self.scene, *fact.args, version=self.version)
         if holds(self.scene, fact):
@@ -107,6 +114,12 @@ class ScriptedExpert:
             return Door(self.scene, owner, joint, version=self.version)
         raise ValueError(f"the scripted expert cannot {fact.predicate} {fact.args[0]}: "
                          f"{owner}'s joint {joint!r} has no handle")
+
+    def _pushes(self, fact: Fact) -> bool:
+        """v4: the instruction says push and the goal is a table region (slide, not carry)."""
+        spec = self.scene.task.regions.get(fact.args[1])
+        return (self.version == 4 and self.scene.task.language.split()[0].lower() == "push"
+                and spec is not None and spec.target == TABLE)
 
     def act(self) -> np.ndarray:
         while self._skill is None:

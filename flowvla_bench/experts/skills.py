@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 from flowvla_bench.sim.scene import BDDLScene
 
 OPEN, CLOSE = -1.0, 1.0
-EXPERT_VERSIONS, EXPERT_VERSION = (1, 2, 3), 2  # scripted.py says how they differ
+EXPERT_VERSIONS, EXPERT_VERSION = (1, 2, 3, 4), 2  # scripted.py says how they differ
 # Gripper pointing down, fingers closing along world y (the eef's x axis) at yaw 0.
 R_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 FINGER_HALF_OPEN = 0.04  # m, pad centre to gripper centre when open
@@ -53,6 +53,11 @@ KNOB_TURN_SPEED = 0.3  # rotation action norm while turning: faster and the fing
 # v3: a pick keeps its start yaw until the hand is this near (m, in xy) above the grasp, where
 # the wrist camera sees the object and which way to turn to it
 LATE_TURN_RADIUS = 0.04
+# v4: pushing slides an object over its support with the closed fingers, their tips this far
+# above it, from PUSH_STANDOFF behind the object's edge; the hand is aimed PUSH_LEAD past the
+# contact, towards the goal, until the object's centre is within PUSH_TOL of the goal
+PUSH_TIP_CLEARANCE, PUSH_STANDOFF, PUSH_LEAD, PUSH_TOL = 0.003, 0.03, 0.03, 0.015
+PUSH_SPEED = 0.6  # position action norm while pushing: faster and the object slides off aim
 logger = logging.getLogger(__name__)
 
 
@@ -207,7 +212,7 @@ class PickPlace(Skill):
             else self.hold + [0, 0, 0.10], OPEN, tol=0.02, max_steps=30))
 
     def deferred_yaw(self, phase: str) -> float | None:
-        if self.version < 3 or self.turning or phase not in ("rise", "approach"):
+        if self.version != 3 or self.turning or phase not in ("rise", "approach"):
             return None
         # once begun, the turn goes on (turning moves the hand, which may leave the radius)
         self.turning = bool(np.linalg.norm(self.eef()[:2] - self.grip[:2]) <= LATE_TURN_RADIUS)
@@ -429,6 +434,55 @@ class PickPlace(Skill):
              "inside": support + INSERT_CLEARANCE - offset[2],
              "down": support + PLACE_CLEARANCE - offset[2]}[stage]
         return np.array([*(xy - offset[:2]), z])
+
+
+class Push(Skill):
+    """Slide ``obj`` over the table into ``target`` (a table region) with the closed fingers:
+    lower them behind the object, on the line from the goal through its centre, and push
+    along that line, re-aimed every step at the object's centre now."""
+
+    def __init__(self, scene: BDDLScene, obj: str, target: str,
+                 version: int = EXPERT_VERSION):
+        super().__init__(scene, version)
+        self.obj = obj
+        self.goal = scene.region(target).pos[:2].copy()
+        self.radius = float(scene.entity(obj).model.horizontal_radius)
+        centre = scene.body_pos(obj)
+        d = self.direction()
+        # the hand's long side along the push: it stays clear of what stands beside the line
+        self.yaw = self._gripper_yaw(float(np.arctan2(d[1], d[0])), centre)
+        self.push_z = scene.table_top_z + PUSH_TIP_CLEARANCE + FINGERTIP_BELOW_SITE
+        start = self.eef()
+        behind = self.behind(PUSH_STANDOFF)
+        self.approach_z = max(self.push_z + 0.05, self._path_height(
+            start[:2], behind[:2], HAND_HALF_WIDTH) + FINGERTIP_BELOW_SITE + 0.03)
+        self.phases = [
+            Phase("rise", lambda: np.array([*start[:2], self.approach_z]), CLOSE, tol=0.02,
+                  align=False),
+            Phase("approach", lambda: np.array([*behind[:2], self.approach_z]), CLOSE,
+                  tol=0.01),
+            Phase("descend", lambda: behind, CLOSE, tol=0.01, ends_on_stall=True),
+            # the target runs ahead of the object, so its error never shrinks: no stall test
+            Phase("push", lambda: self.behind(-PUSH_LEAD), CLOSE, tol=0.0,
+                  speed=PUSH_SPEED, done=self.arrived, max_steps=160),
+            Phase("retreat", lambda: self.eef() + [0, 0, 0.08], OPEN, tol=0.02,
+                  max_steps=30),
+        ]
+
+    def direction(self) -> np.ndarray:
+        """Unit vector (xy) from the object's centre to the goal."""
+        to_goal = self.goal - self.scene.body_pos(self.obj)[:2]
+        return to_goal / max(float(np.linalg.norm(to_goal)), 1e-9)
+
+    def behind(self, standoff: float) -> np.ndarray:
+        """The fingertips' centre ``standoff`` behind the object's edge, at push height."""
+        d = self.direction()
+        xy = self.scene.body_pos(self.obj)[:2] - d * (self.radius + FINGER_HALF_WIDTH
+                                                      + standoff)
+        return np.array([*xy, self.push_z])
+
+    def arrived(self) -> bool:
+        return float(np.linalg.norm(self.goal - self.scene.body_pos(self.obj)[:2])) < PUSH_TOL
 
 
 class TurnKnob(Skill):

@@ -42,12 +42,15 @@ class RandomAgent:
 class ScriptedAgent:
     """The privileged scripted expert (the upper bound): it reads object poses from the
     simulator through ``task_info["env"].scene``. One action per call: it is closed-loop
-    on the true state, so it never plans a chunk open-loop."""
+    on the true state, so it never plans a chunk open-loop. ``version`` picks the expert
+    (``--set version=4``; ``experts/scripted.py`` says how they differ)."""
 
     observation = "none"
 
-    def __init__(self, checkpoint: Path | None = None):
-        self.expert = None
+    def __init__(self, checkpoint: Path | None = None, version: int | None = None):
+        from flowvla_bench.experts.skills import EXPERT_VERSION
+
+        self.expert, self.version = None, EXPERT_VERSION if version is None else int(version)
 
     def reset(self, instruction: str, task_info: dict[str, Any]) -> None:
         from flowvla_bench.experts.scripted import ScriptedExpert
@@ -56,7 +59,7 @@ class ScriptedAgent:
         if scene is None:
             raise ValueError("the scripted agent needs task_info['env'] with a .scene "
                              "(a TaskSuiteEnv)")
-        self.expert = ScriptedExpert(scene)
+        self.expert = ScriptedExpert(scene, version=self.version)
 
     def act(self, obs: Any) -> np.ndarray:
         return np.asarray(self.expert.act(), dtype=np.float64)[None]
