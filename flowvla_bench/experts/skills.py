@@ -53,10 +53,13 @@ KNOB_TURN_SPEED = 0.3  # rotation action norm while turning: faster and the fing
 # v3: a pick keeps its start yaw until the hand is this near (m, in xy) above the grasp, where
 # the wrist camera sees the object and which way to turn to it
 LATE_TURN_RADIUS = 0.04
-# v4: pushing slides an object over its support with the closed fingers, their tips this far
-# above it, from PUSH_STANDOFF behind the object's edge; the hand is aimed PUSH_LEAD past the
-# contact, towards the goal, until the object's centre is within PUSH_TOL of the goal
-PUSH_TIP_CLEARANCE, PUSH_STANDOFF, PUSH_LEAD, PUSH_TOL = 0.003, 0.03, 0.03, 0.015
+# v4: pushing slides an object over the table with the closed fingers, the grip site
+# PUSH_SITE_Z above it (the closed pads' bottom is 5.4 mm below the site; higher, the fingers
+# press a plate's rim down onto the table and stall), from PUSH_STANDOFF behind the object's
+# edge; the hand is aimed PUSH_LEAD past the contact, towards the goal, until the object's
+# centre is within PUSH_TOL of the goal
+PUSH_SITE_Z, PUSH_STANDOFF, PUSH_LEAD, PUSH_TOL = 0.014, 0.03, 0.03, 0.015
+PUSH_OVER_EDGE = 0.005  # m inside the object's edge: the fingers have ridden up over it
 PUSH_SPEED = 0.6  # position action norm while pushing: faster and the object slides off aim
 logger = logging.getLogger(__name__)
 
@@ -439,7 +442,8 @@ class PickPlace(Skill):
 class Push(Skill):
     """Slide ``obj`` over the table into ``target`` (a table region) with the closed fingers:
     lower them behind the object, on the line from the goal through its centre, and push
-    along that line, re-aimed every step at the object's centre now."""
+    along that line, re-aimed every step at the object's centre now. Fingers that ride up
+    over the object's edge go back up and start again from where it is then."""
 
     def __init__(self, scene: BDDLScene, obj: str, target: str,
                  version: int = EXPERT_VERSION):
@@ -447,27 +451,38 @@ class Push(Skill):
         self.obj = obj
         self.goal = scene.region(target).pos[:2].copy()
         self.radius = float(scene.entity(obj).model.horizontal_radius)
-        centre = scene.body_pos(obj)
-        d = self.direction()
-        # the hand's long side along the push: it stays clear of what stands beside the line
-        self.yaw = self._gripper_yaw(float(np.arctan2(d[1], d[0])), centre)
-        self.push_z = scene.table_top_z + PUSH_TIP_CLEARANCE + FINGERTIP_BELOW_SITE
-        start = self.eef()
-        behind = self.behind(PUSH_STANDOFF)
-        self.approach_z = max(self.push_z + 0.05, self._path_height(
-            start[:2], behind[:2], HAND_HALF_WIDTH) + FINGERTIP_BELOW_SITE + 0.03)
+        self.push_z = scene.table_top_z + PUSH_SITE_Z
+        self.tries = 0
+        self._plan()
         self.phases = [
-            Phase("rise", lambda: np.array([*start[:2], self.approach_z]), CLOSE, tol=0.02,
-                  align=False),
-            Phase("approach", lambda: np.array([*behind[:2], self.approach_z]), CLOSE,
+            Phase("rise", lambda: np.array([*self.rise_xy, self.approach_z]), CLOSE,
+                  tol=0.02, align=False),
+            Phase("approach", lambda: np.array([*self.start[:2], self.approach_z]), CLOSE,
                   tol=0.01),
-            Phase("descend", lambda: behind, CLOSE, tol=0.01, ends_on_stall=True),
+            Phase("descend", lambda: self.start, CLOSE, tol=0.01, ends_on_stall=True),
             # the target runs ahead of the object, so its error never shrinks: no stall test
-            Phase("push", lambda: self.behind(-PUSH_LEAD), CLOSE, tol=0.0,
-                  speed=PUSH_SPEED, done=self.arrived, max_steps=160),
+            Phase("push", lambda: self.behind(-PUSH_LEAD), CLOSE, tol=0.0, speed=PUSH_SPEED,
+                  done=lambda: self.arrived() or self.over_edge(), max_steps=160),
             Phase("retreat", lambda: self.eef() + [0, 0, 0.08], OPEN, tol=0.02,
                   max_steps=30),
         ]
+
+    def _plan(self) -> None:
+        centre = self.scene.body_pos(self.obj)
+        d = self.direction()
+        # the hand's long side along the push: it stays clear of what stands beside the line
+        self.yaw = self._gripper_yaw(float(np.arctan2(d[1], d[0])), centre)
+        self.rise_xy = self.eef()[:2]
+        self.start = self.behind(PUSH_STANDOFF)
+        self.approach_z = max(self.push_z + 0.05, self._path_height(
+            self.rise_xy, self.start[:2], HAND_HALF_WIDTH) + FINGERTIP_BELOW_SITE + 0.03)
+
+    def after(self, phase: str) -> str | None:
+        if phase == "push" and self.over_edge() and self.tries < MAX_GRASPS:
+            self.tries += 1
+            self._plan()
+            return "rise"
+        return None
 
     def direction(self) -> np.ndarray:
         """Unit vector (xy) from the object's centre to the goal."""
@@ -484,6 +499,10 @@ class Push(Skill):
     def arrived(self) -> bool:
         return float(np.linalg.norm(self.goal - self.scene.body_pos(self.obj)[:2])) < PUSH_TOL
 
+    def over_edge(self) -> bool:
+        """The fingertips are above the object, inside its edge (they rode up over it)."""
+        inside = np.linalg.norm(self.eef()[:2] - self.scene.body_pos(self.obj)[:2])
+        return bool(inside < self.radius - PUSH_OVER_EDGE)
 
 class TurnKnob(Skill):
     """Close the fingers on a knob's fin and yaw the wrist until the knob reaches ``goal``."""
