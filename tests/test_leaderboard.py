@@ -82,6 +82,18 @@ def test_check_fails_on_a_record_without_provenance(board):
     assert "results/random.jsonl:11: record lacks provenance (git_sha, command)" in problem
 
 
+def test_check_fails_when_two_trainings_share_a_training_seed(board):
+    """A cell averages one checkpoint per seed; a retrained checkpoint evaluated under the
+    same seed would silently be pooled with the old one."""
+    for ckpt in ("aaaa", "bbbb"):
+        write(board, "bc.jsonl", [episode("bc", "libero_spatial", 0, i, True, train_seed=0,
+                                          checkpoint=f"runs/{ckpt}", checkpoint_hash=ckpt)
+                                  for i in range(3)])
+    (problem,) = check(board)
+    assert "bc on libero_spatial, training seed 0: records of 2 checkpoints (aaaa, bbbb)" \
+        in problem
+
+
 def test_readme_results_block_is_written_by_build_and_checked(tmp_path):
     root = tmp_path / "leaderboards"
     write(root, "bc.jsonl", [episode("bc", s, 0, i, i < 3) for s in

@@ -406,6 +406,21 @@ def build(root: Path, extra: Sequence[Pages] = ()) -> list[Path]:
     return written
 
 
+def pooled_trainings(episodes: list[dict]) -> list[str]:
+    """A cell averages one training per seed, so two checkpoints evaluated on the same task
+    under the same row and training seed would be pooled as one seed: one problem each."""
+    hashes: dict[tuple, set[str]] = {}
+    for r in episodes:
+        if r.get("checkpoint_hash"):
+            key = (r["agent"], r["suite"], r.get("variant"), r.get("train_seed"), r["task"])
+            hashes.setdefault(key, set()).add(str(r["checkpoint_hash"]))
+    pooled = sorted({k[:4]: h for k, h in hashes.items() if len(h) > 1}.items(), key=str)
+    return [f"{agent} on {suite}{f' ({variant})' if variant else ''}, training seed {seed}: "
+            f"records of {len(h)} checkpoints ({', '.join(sorted(h))}) would be pooled as "
+            "one seed; move the superseded ones out of results/ or evaluate under another "
+            "--train-seed" for (agent, suite, variant, seed), h in pooled]
+
+
 def check(root: Path, extra: Sequence[Pages] = ()) -> list[str]:
     """Problems (empty when the leaderboard is what its records produce)."""
     records, problems = load_results(root)
@@ -418,6 +433,7 @@ def check(root: Path, extra: Sequence[Pages] = ()) -> list[str]:
             absent = [f for f in EPISODE_REQUIRED if f not in r]
             if absent:
                 problems.append(f"{where}: episode record lacks {', '.join(absent)}")
+    problems += pooled_trainings(_episodes(_unclaimed(records, extra))[0])
     if problems:
         return problems
     for path, text in _outputs(root, records, extra).items():
