@@ -154,5 +154,9 @@ def test_expert_v4_pushes_the_plate_without_lifting_it():
 
 
 def test_unknown_expert_version_is_refused(drawer_scene):
+    from flowvla_bench.harness.builtin_agents import ScriptedAgent
+
     with pytest.raises(ValueError, match="expert version 5.*valid: 1, 2, 3, 4"):
         ScriptedExpert(drawer_scene, version=5)
+    with pytest.raises(ValueError, match="expert version '5'.*valid: 1, 2, 3, 4"):
+        ScriptedAgent(version="5")

@@ -504,6 +504,7 @@ class Push(Skill):
         inside = np.linalg.norm(self.eef()[:2] - self.scene.body_pos(self.obj)[:2])
         return bool(inside < self.radius - PUSH_OVER_EDGE)
 
+
 class TurnKnob(Skill):
     """Close the fingers on a knob's fin and yaw the wrist until the knob reaches ``goal``."""
 

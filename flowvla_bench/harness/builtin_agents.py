@@ -48,9 +48,12 @@ class ScriptedAgent:
     observation = "none"
 
     def __init__(self, checkpoint: Path | None = None, version: int | None = None):
-        from flowvla_bench.experts.skills import EXPERT_VERSION
+        from flowvla_bench.experts.skills import EXPERT_VERSION, EXPERT_VERSIONS
 
         self.expert, self.version = None, EXPERT_VERSION if version is None else int(version)
+        if self.version not in EXPERT_VERSIONS:
+            raise ValueError(f"unknown expert version {version!r}; valid: "
+                             f"{', '.join(map(str, EXPERT_VERSIONS))}")
 
     def reset(self, instruction: str, task_info: dict[str, Any]) -> None:
         from flowvla_bench.experts.scripted import ScriptedExpert
