@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import subprocess
 from pathlib import Path
@@ -11,8 +12,11 @@ from flowvla_bench import __version__
 REPO = Path(__file__).resolve().parents[1]
 
 
+@functools.cache
 def git_sha() -> str:
-    """Short commit of the source tree, with ``+dirty`` if it has uncommitted changes."""
+    """Short commit of the source tree, with ``+dirty`` if it has uncommitted changes, read
+    once per process: a long job (a collection, a training) records the code it started
+    from, not commits made while it ran."""
     try:
         sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO,
                              capture_output=True, text=True, check=True).stdout.strip()

@@ -54,3 +54,19 @@ def test_installed_copy_finds_tasks_from_another_directory(wheel, tmp_path):
                          capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().startswith(str(target))
+
+
+def test_git_sha_is_read_once_per_process(monkeypatch):
+    """A long job records the commit it started from, not one made while it ran."""
+    import subprocess
+
+    from flowvla_bench import provenance
+
+    provenance.git_sha.cache_clear()
+    first = provenance.git_sha()
+    monkeypatch.setattr(subprocess, "run", lambda *a, **k: (_ for _ in ()).throw(OSError()))
+    assert provenance.git_sha() == first, "a second read would have failed: it is cached"
+    provenance.git_sha.cache_clear()
+    assert provenance.git_sha() == "unknown"
+    monkeypatch.undo()
+    provenance.git_sha.cache_clear()

@@ -465,6 +465,9 @@ def collect(config: CollectConfig, progress: bool = True) -> list[dict[str, Any]
     bad = [t for t in tasks if not 0 <= t < n]
     if bad:
         raise ValueError(f"tasks {bad} out of range for {suite.name}: valid 0..{n - 1}")
+    from flowvla_bench.provenance import git_sha
+
+    git_sha()  # read (and kept) now: the merged files record the commit collection began at
     jobs = []
     for t in tasks:
         _prepare_parts(config, t)
