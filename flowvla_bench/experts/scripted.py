@@ -37,7 +37,6 @@ from flowvla_bench.experts.skills import (
     CONTACT_SPEED,
     CONTACT_ZONE,
     EXPERT_VERSION,
-    EXPERT_VERSIONS,
     OPEN,
     Q7_LIMIT,
     ROT_TOL,
@@ -47,6 +46,7 @@ from flowvla_bench.experts.skills import (
     Push,
     Skill,
     TurnKnob,
+    check_version,
 )
 from flowvla_bench.sim.bddl import TABLE, Fact
 from flowvla_bench.sim.scene import BDDLScene
@@ -73,11 +73,8 @@ class ScriptedExpert:
     def __init__(self, scene: BDDLScene, goal: list[Fact] | None = None,
                  version: int = EXPERT_VERSION):
         """``goal`` defaults to the task's goal facts; ``version`` picks the expert (above)."""
-        if version not in EXPERT_VERSIONS:
-            raise ValueError(f"unknown expert version {version!r}; valid: "
-                             f"{', '.join(map(str, EXPERT_VERSIONS))}")
         self.scene = scene
-        self.version = version
+        self.version = check_version(version)
         self.goal = list(scene.task.goal if goal is None else goal)
         self.reset()
 

@@ -20,6 +20,16 @@ from flowvla_bench.sim.scene import BDDLScene
 
 OPEN, CLOSE = -1.0, 1.0
 EXPERT_VERSIONS, EXPERT_VERSION = (1, 2, 3, 4), 2  # scripted.py says how they differ
+
+
+def check_version(version: int) -> int:
+    """``version`` if it is an expert version, else a clear error naming the valid ones."""
+    if version not in EXPERT_VERSIONS:
+        raise ValueError(f"unknown expert version {version!r}; valid: "
+                         f"{', '.join(map(str, EXPERT_VERSIONS))}")
+    return version
+
+
 # Gripper pointing down, fingers closing along world y (the eef's x axis) at yaw 0.
 R_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 FINGER_HALF_OPEN = 0.04  # m, pad centre to gripper centre when open
