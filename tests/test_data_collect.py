@@ -168,3 +168,8 @@ def test_noise_injected_demo_records_the_expert_action_and_what_ran(tmp_path):
 def test_action_noise_out_of_range_is_refused_with_the_valid_range():
     with pytest.raises(ValueError, match=r"--action-noise must be in \[0, 1\]"):
         CollectConfig(suite=SUITE, action_noise=1.5)
+
+
+def test_unknown_expert_version_is_refused_with_the_valid_versions():
+    with pytest.raises(ValueError, match="expert version 9.*valid: 1, 2, 3, 4"):
+        CollectConfig(suite=SUITE, expert_version=9)

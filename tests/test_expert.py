@@ -158,5 +158,5 @@ def test_unknown_expert_version_is_refused(drawer_scene):
 
     with pytest.raises(ValueError, match="expert version 5.*valid: 1, 2, 3, 4"):
         ScriptedExpert(drawer_scene, version=5)
-    with pytest.raises(ValueError, match="expert version '5'.*valid: 1, 2, 3, 4"):
+    with pytest.raises(ValueError, match="expert version 5.*valid: 1, 2, 3, 4"):
         ScriptedAgent(version="5")

@@ -47,7 +47,7 @@ from flowvla_bench.data.layout import (
     write_demo,
 )
 from flowvla_bench.envs.suites import INIT_STATES_PER_TASK, get_suite
-from flowvla_bench.experts.scripted import EXPERT_VERSION, EXPERT_VERSIONS
+from flowvla_bench.experts.skills import EXPERT_VERSION, check_version
 
 logger = logging.getLogger(__name__)
 EXTRA_STATES_SEED = 1_000_000
@@ -87,9 +87,7 @@ class CollectConfig:
             raise ValueError(f"--keyframe-every must be >= 1, got {self.keyframe_every}")
         if self.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {self.workers}")
-        if self.expert_version not in EXPERT_VERSIONS:
-            raise ValueError(f"--expert-version must be one of {EXPERT_VERSIONS}, got "
-                             f"{self.expert_version}")
+        check_version(self.expert_version)
         if not 0.0 <= self.action_noise <= 1.0:
             raise ValueError(f"--action-noise must be in [0, 1] (a std in action units), got "
                              f"{self.action_noise}")

@@ -48,12 +48,10 @@ class ScriptedAgent:
     observation = "none"
 
     def __init__(self, checkpoint: Path | None = None, version: int | None = None):
-        from flowvla_bench.experts.skills import EXPERT_VERSION, EXPERT_VERSIONS
+        from flowvla_bench.experts.skills import EXPERT_VERSION, check_version
 
-        self.expert, self.version = None, EXPERT_VERSION if version is None else int(version)
-        if self.version not in EXPERT_VERSIONS:
-            raise ValueError(f"unknown expert version {version!r}; valid: "
-                             f"{', '.join(map(str, EXPERT_VERSIONS))}")
+        self.expert = None
+        self.version = check_version(EXPERT_VERSION if version is None else int(version))
 
     def reset(self, instruction: str, task_info: dict[str, Any]) -> None:
         from flowvla_bench.experts.scripted import ScriptedExpert
