@@ -46,6 +46,18 @@ def test_constrained_decoding_yields_action_tokens_and_valid_chunks(policy_ckpt)
     assert len(agent.history) == max(agent.cfg.history - 1, 1), "history is bounded"
 
 
+def test_binarize_gripper_sets_only_the_gripper_to_its_sign(policy_ckpt):
+    obs = {"agentview_rgb": np.full((128, 128, 3), 40, np.uint8), "proprio": np.zeros(8)}
+    chunks = []
+    for binarize in (False, True):
+        agent = FlowVLAPolicy(checkpoint=policy_ckpt, binarize_gripper=binarize)
+        agent.reset("push the red square right", {})
+        chunks.append(agent.act(obs))
+    raw, binary = chunks
+    np.testing.assert_array_equal(binary[:, :6], raw[:, :6])
+    np.testing.assert_array_equal(binary[:, 6], np.where(raw[:, 6] >= 0, 1.0, -1.0))
+
+
 def test_agent_refuses_a_checkpoint_of_another_mode(policy_ckpt):
     with pytest.raises(CheckpointError, match="pre-trained in mode 'full'.*expects mode 'no_cot'"):
         FlowVLAPolicy(checkpoint=policy_ckpt, mode="no_cot")

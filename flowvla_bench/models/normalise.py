@@ -1,6 +1,7 @@
 """Per-dimension scaling to [-1, 1] from training data: by the range or by the 1st/99th
 quantiles (clipping the rest). BC and Diffusion Policy scale actions and proprio with it, and
-FAST fits its action bounds with the same rules."""
+FAST fits its action bounds with the same rules. ``executable`` turns a predicted chunk into
+the steps an agent runs."""
 
 from __future__ import annotations
 
@@ -46,3 +47,13 @@ class Normaliser:
     def from_dict(d: dict[str, list[float]]) -> Normaliser:
         low, high = (d["low"], d["high"]) if "low" in d else (d["q01"], d["q99"])  # older
         return Normaliser(np.asarray(low, np.float64), np.asarray(high, np.float64))
+
+
+def executable(chunk: np.ndarray, steps: int, binarize_gripper: bool) -> np.ndarray:
+    """The first ``steps`` actions of ``chunk``, clipped to the action box; with
+    ``binarize_gripper`` the gripper (last dimension) is -1 or +1 by its sign, as in the
+    demos (a blended command half-closes the fingers)."""
+    out = np.clip(np.array(chunk[:steps], dtype=np.float64), -1.0, 1.0)
+    if binarize_gripper:
+        out[:, -1] = np.where(out[:, -1] >= 0.0, 1.0, -1.0)
+    return out

@@ -26,6 +26,7 @@ import torch
 from flowvla_bench.models.baselines.checkpoint import CheckpointError, load_checkpoint
 from flowvla_bench.models.baselines.config import KINDS
 from flowvla_bench.models.baselines.dataset import Normaliser, proprio_features, resize
+from flowvla_bench.models.normalise import executable
 
 logger = logging.getLogger(__name__)
 
@@ -110,7 +111,4 @@ class BaselinePolicy:
             pred = self.net.predict(batch)
         chunk = self.actions.denormalise(pred[0].numpy().astype(np.float64))
         self.latencies_ms.append(1000.0 * (time.perf_counter() - start))
-        chunk = np.clip(chunk[:self.execute], -1.0, 1.0)
-        if self.binarize_gripper:  # the demos' gripper is -1 or +1; a blend half-closes it
-            chunk[:, 6] = np.where(chunk[:, 6] >= 0.0, 1.0, -1.0)
-        return chunk
+        return executable(chunk, self.execute, self.binarize_gripper)

@@ -14,8 +14,9 @@ bfloat16 (see ``LeanLlama``); it may pick other tokens than fp32. ``ActionOnly``
 ``LogitsProcessor``, so ``generate()`` can use it too) allows only FAST tokens and
 ``<eoa>`` (``<eoa>`` not before ``min_action_tokens``, 1: a chunk has at least one
 token). The tokens are
-FAST-decoded (which de-normalises them), clipped to the action box, and the first
-``execute`` steps are returned for the runner to run open loop.
+FAST-decoded (which de-normalises them), clipped to the action box, the gripper set to -1 or
++1 by its sign with ``binarize_gripper``, and the first ``execute`` steps are returned for
+the runner to run open loop.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from transformers import DynamicCache, LlamaForCausalLM, LogitsProcessor
 
 from flowvla_bench.models.flowvla import sequence as S
 from flowvla_bench.models.flowvla.model import CheckpointError, load_checkpoint, load_tokenizer
+from flowvla_bench.models.normalise import executable
 
 logger = logging.getLogger(__name__)
 # transformers 5.x renamed ``past_key_values`` to ``cache``; 4.x knows only the old name.
@@ -168,7 +170,8 @@ class FlowVLAPolicy:
 
     def __init__(self, checkpoint: Path | None = None, mode: str | None = None,
                  execute: int | None = None, max_action_tokens: int = 64,
-                 threads: int | None = 1, decoder: str = "lean", prefill: str = "fp32"):
+                 threads: int | None = 1, decoder: str = "lean", prefill: str = "fp32",
+                 binarize_gripper: bool = False):
         if checkpoint is None:
             raise ValueError("the FlowVLA agent needs a checkpoint: a stage-2 checkpoint "
                              "directory (flowvla-bench train --stage 2 ... writes <out>/last)")
@@ -202,6 +205,7 @@ class FlowVLAPolicy:
         if not 1 <= self.execute <= self.fast.chunk:
             raise ValueError(f"execute must be in 1..{self.fast.chunk}, got {execute}")
         self.max_action_tokens = max_action_tokens
+        self.binarize_gripper = bool(binarize_gripper)
         # <eoa> may not come before min_action_tokens: a chunk has at least one FAST token.
         self.min_action_tokens = 1
         self.no_eoa = ActionOnly(self.vocab.action_ids(), self.vocab.size)
@@ -284,4 +288,4 @@ class FlowVLAPolicy:
         self.fallbacks += fallbacks
         self.history.append(current + S.action(self.vocab, self.vocab.to_fast(tokens)))
         self.history = self.history[-max(self.cfg.history - 1, 1):]
-        return np.clip(chunk[0, :self.execute], -1.0, 1.0)
+        return executable(chunk[0], self.execute, self.binarize_gripper)
