@@ -27,6 +27,7 @@ from flowvla_bench.models.baselines.checkpoint import CheckpointError, load_chec
 from flowvla_bench.models.baselines.config import BaselineConfig
 from flowvla_bench.models.baselines.encoders import ResNet18, SpatialSoftmax
 from flowvla_bench.models.baselines.policy import BaselinePolicy
+from flowvla_bench.models.proprio import proprio_features
 from flowvla_bench.models.trainer import read_log
 
 INSTRUCTIONS = ["push the red square right", "push the blue square down"]
@@ -189,11 +190,11 @@ def test_rot6d_proprio_is_continuous_where_the_axis_angle_wraps():
     b = Rotation.from_rotvec([0.0, 0.0, np.pi + 1e-3]).as_rotvec()  # wraps to -(pi - 1e-3)
     raw = np.stack([np.r_[0.1, 0.2, 0.3, a, 0.04, -0.04], np.r_[0.1, 0.2, 0.3, b, 0.04, -0.04]])
     assert np.abs(raw[0, 3:6] - raw[1, 3:6]).max() > 6.0
-    features = D.proprio_features(raw, "rot6d")
+    features = proprio_features(raw, "rot6d")
     assert features.shape == (2, 11) and np.abs(features[0] - features[1]).max() < 3e-3
-    np.testing.assert_array_equal(D.proprio_features(raw, "axis_angle"), raw)
+    np.testing.assert_array_equal(proprio_features(raw, "axis_angle"), raw)
     with pytest.raises(ValueError, match="valid: rot6d, axis_angle"):
-        D.proprio_features(raw, "quat")
+        proprio_features(raw, "quat")
 
 
 def test_minmax_scaling_keeps_the_rare_large_commands_that_quantiles_clip():

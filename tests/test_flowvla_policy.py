@@ -58,6 +58,22 @@ def test_binarize_gripper_sets_only_the_gripper_to_its_sign(policy_ckpt):
     np.testing.assert_array_equal(binary[:, 6], np.where(raw[:, 6] >= 0, 1.0, -1.0))
 
 
+def test_proprio_goes_in_as_rot6d_bins(synthetic, policy_ckpt, tmp_path):  # noqa: F811
+    stage1 = policy_ckpt.parent.parent / "s1" / "last"
+    ckpt = train(args(synthetic, tmp_path / "s2p", stage=2, steps=2, init=stage1, proprio=True))
+    agent = FlowVLAPolicy(checkpoint=ckpt)
+    assert agent.cfg.proprio and agent.cfg.proprio_rep == "rot6d"
+    assert len(agent.proprio_range[0]) == 11, "eef pos, two rotation columns, fingers"
+    agent.reset("push the red square right", {})
+    # an axis-angle that wraps (pi - e against -(pi - e) about one axis) is one pose: same bins
+    poses = [np.r_[0.1, 0.0, 0.9, 0.0, 0.0, s * (np.pi - 1e-6), 0.04, -0.04] for s in (1, -1)]
+    bins = [agent._observation({"agentview_rgb": np.zeros((128, 128, 3), np.uint8),
+                                "proprio": p}).ids for p in poses]
+    assert bins[0] == bins[1]
+    assert agent.act({"agentview_rgb": np.zeros((128, 128, 3), np.uint8),
+                      "proprio": poses[0]}).shape == (agent.fast.chunk, 7)
+
+
 def test_agent_refuses_a_checkpoint_of_another_mode(policy_ckpt):
     with pytest.raises(CheckpointError, match="pre-trained in mode 'full'.*expects mode 'no_cot'"):
         FlowVLAPolicy(checkpoint=policy_ckpt, mode="no_cot")

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from flowvla_bench.models.flowvla.config import AGENT_OF_MODE, MODES, SIZES
+from flowvla_bench.models.proprio import PROPRIO_REPS
 
 
 def _success_hook(args):
@@ -47,7 +48,7 @@ def cmd_train(args) -> None:
     overrides = {k: v for k, v in (("frame_loss_weight", args.frame_loss_weight),
                                    ("keyframes_per_sample", args.keyframes),
                                    ("history", args.history), ("lr", args.lr),
-                                   ("phases", args.phases))
+                                   ("phases", args.phases), ("proprio_rep", args.proprio_rep))
                  if v is not None}
     targs = TrainArgs(stage=args.stage, data=[Path(d) for d in args.data or [f"data/{args.suite}"]],
                       vq=Path(args.vq), fast=Path(args.fast or f"ckpt/fast-{args.suite}"),
@@ -212,6 +213,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "demos collected with --all-frames; default 1)")
     p.add_argument("--wrist", action="store_true", help="add the eye-in-hand view")
     p.add_argument("--proprio", action="store_true", help="add binned proprio tokens")
+    p.add_argument("--proprio-rep", choices=PROPRIO_REPS,
+                   help="with --proprio: the eef orientation as rot6d (default) or axis_angle")
     p.add_argument("--save-every", type=int, default=200)
     p.add_argument("--eval-every", type=int, default=0,
                    help="save step_N checkpoints every N steps (stage 2: and evaluate them)")

@@ -11,13 +11,12 @@ import json
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
+from flowvla_bench.models.proprio import PROPRIO_REPS
+
 KINDS = ("bc", "diffusion")
 # frozen all-MiniLM-L6-v2 sentence embeddings (as they are, or centred on the training
 # instructions' mean and renormalised), or a learned table
 LANGUAGES = ("minilm-centred", "minilm", "learned")
-# eef orientation as two rotation-matrix columns, or as the env's axis-angle
-PROPRIO_DIMS = {"rot6d": 11, "axis_angle": 8}  # with eef position (3) and fingers (2)
-PROPRIO_REPS = tuple(PROPRIO_DIMS)
 # values that checkpoints written before a field existed were trained with
 LEGACY = {"proprio_rep": "axis_angle", "ema_decay": 0.0, "gripper_boost": 0.0,
           "pad_chunks": False, "epochs": 0.0, "pool": "avg", "normalise": "quantile"}

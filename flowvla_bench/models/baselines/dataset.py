@@ -9,8 +9,7 @@ executed part of a chunk, 10 = FlowVLA's FAST chunk), holding the keyframe's ima
 A chunk longer than what is left of the demo (Diffusion Policy's 16 steps) repeats the last
 action, as FAST's ``action_chunks`` does (the robot holds still after success).
 
-The proprio goes in as ``proprio_features``: with ``rot6d`` the axis-angle becomes the first
-two columns of the rotation matrix, which are continuous where the axis-angle wraps.
+The proprio goes in as ``proprio_features`` (``models/proprio.py``).
 A sample's draw weight is raised near changes of the gripper command (``draw_weights``).
 
 Actions and proprio are scaled per dimension to [-1, 1] over the training samples
@@ -31,26 +30,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from flowvla_bench.data.layout import DatasetError, check_finite, demo_names, open_dataset, read
-from flowvla_bench.models.flowvla.dataset import PROPRIO_KEYS, data_hash
+from flowvla_bench.models.flowvla.dataset import data_hash
 from flowvla_bench.models.normalise import Normaliser
+from flowvla_bench.models.proprio import PROPRIO_KEYS, proprio_features
 
 __all__ = ["Samples", "Normaliser", "load_samples", "data_hash", "resize", "proprio_features",
            "draw_weights"]
-
-
-def proprio_features(proprio: np.ndarray, rep: str) -> np.ndarray:
-    """(N, 8) env proprio (eef pos, axis-angle, fingers) -> the network's (N, P) input."""
-    proprio = np.asarray(proprio, np.float64)
-    if rep == "axis_angle":
-        return proprio
-    if rep != "rot6d":
-        raise ValueError(f"unknown proprio_rep {rep!r}; valid: rot6d, axis_angle")
-    rot = Rotation.from_rotvec(proprio[:, 3:6]).as_matrix()  # (N, 3, 3)
-    return np.concatenate([proprio[:, :3], rot[:, :, 0], rot[:, :, 1], proprio[:, 6:]], 1)
 
 
 def draw_weights(gripper: np.ndarray, steps: np.ndarray, boost: float, window: int

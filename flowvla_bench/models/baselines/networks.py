@@ -27,8 +27,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from flowvla_bench.models.baselines.config import LANGUAGE_DIM, PROPRIO_DIMS, BaselineConfig
+from flowvla_bench.models.baselines.config import LANGUAGE_DIM, BaselineConfig
 from flowvla_bench.models.baselines.encoders import ObservationEncoder, random_shift
+from flowvla_bench.models.proprio import PROPRIO_DIMS
 
 ACTION_DIM = 7
 

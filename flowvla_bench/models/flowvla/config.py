@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from flowvla_bench.envs.cameras import CAMERA_NAMES
+from flowvla_bench.models.proprio import PROPRIO_REPS
 
 MODES = ("full", "no_cot", "no_flow_loss", "grouped")
 # the agent spec (agents/<name>.toml) of each mode
@@ -41,6 +42,7 @@ class FlowVLAConfig:
     camera: str = "agentview"  # the view that is tokenised as v_t (and whose flow is f_t)
     wrist: bool = False  # also put the eye-in-hand image into each observation span
     proprio: bool = False  # put binned proprio tokens after each observation (paper: off)
+    proprio_rep: str = "rot6d"  # the eef orientation's form (models/proprio.py)
     proprio_bins: int = 256
     max_text_tokens: int = 24
     # --- optimisation
@@ -56,6 +58,9 @@ class FlowVLAConfig:
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"unknown mode {self.mode!r}; valid: {', '.join(MODES)}")
+        if self.proprio_rep not in PROPRIO_REPS:
+            raise ValueError(f"unknown proprio_rep {self.proprio_rep!r}; valid: "
+                             f"{', '.join(PROPRIO_REPS)}")
         if self.camera not in CAMERA_NAMES:
             raise ValueError(f"unknown camera {self.camera!r}; valid: {', '.join(CAMERA_NAMES)}")
         if self.keyframes_per_sample < 2:
@@ -85,6 +90,8 @@ class FlowVLAConfig:
         if unknown:
             raise ValueError(f"unknown FlowVLA config keys {sorted(unknown)}; valid: "
                              f"{sorted(known)}")
+        # checkpoints written before proprio_rep binned the env's axis-angle
+        data = {"proprio_rep": "axis_angle", **data}
         if "betas" in data:
             data = {**data, "betas": tuple(data["betas"])}
         return FlowVLAConfig(**data)

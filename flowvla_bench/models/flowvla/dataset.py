@@ -42,10 +42,10 @@ from flowvla_bench.data.layout import (
 from flowvla_bench.models.flowvla import sequence as S
 from flowvla_bench.models.flowvla.config import FlowVLAConfig
 from flowvla_bench.models.flowvla.vocab import Vocabulary
+from flowvla_bench.models.proprio import PROPRIO_KEYS, proprio_features
 from flowvla_bench.provenance import checkpoint_hash
 
 logger = logging.getLogger(__name__)
-PROPRIO_KEYS = ("ee_pos", "ee_ori", "gripper_states")  # the env's proprio vector, in order
 CACHE_DIR = ".flowvla_tokens"
 
 
@@ -183,8 +183,9 @@ def load_episodes(files: list[Path], vq, fast, camera: str = "agentview", wrist:
     return episodes
 
 
-def proprio_stats(episodes: list[Episode]) -> tuple[np.ndarray, np.ndarray]:
-    allp = np.concatenate([e.proprio for e in episodes])
+def proprio_stats(episodes: list[Episode], rep: str) -> tuple[np.ndarray, np.ndarray]:
+    """The 1st and 99th quantiles of the episodes' proprio features (``rep``)."""
+    allp = proprio_features(np.concatenate([e.proprio for e in episodes]), rep)
     return np.quantile(allp, 0.01, axis=0), np.quantile(allp, 0.99, axis=0)
 
 
@@ -201,8 +202,8 @@ def build_samples(episodes: list[Episode], vocab: Vocabulary, cfg: FlowVLAConfig
                                         ep.flows[s:s + n - 1],
                                         None if wrist is None else wrist[s:s + n]))
         else:
-            bins = (S.bin_proprio(ep.proprio, *proprio_range, cfg.proprio_bins)
-                    if cfg.proprio else None)
+            bins = (S.bin_proprio(proprio_features(ep.proprio, cfg.proprio_rep),
+                                  *proprio_range, cfg.proprio_bins) if cfg.proprio else None)
             for t in range(len(ep.actions)):
                 s = max(0, t - cfg.history + 1)
                 samples.append(S.stage2(vocab, text, ep.frames[s:t + 1], ep.actions[s:t + 1],

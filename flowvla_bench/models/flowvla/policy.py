@@ -33,6 +33,7 @@ from transformers import DynamicCache, LlamaForCausalLM, LogitsProcessor
 from flowvla_bench.models.flowvla import sequence as S
 from flowvla_bench.models.flowvla.model import CheckpointError, load_checkpoint, load_tokenizer
 from flowvla_bench.models.normalise import executable
+from flowvla_bench.models.proprio import proprio_features
 
 logger = logging.getLogger(__name__)
 # transformers 5.x renamed ``past_key_values`` to ``cache``; 4.x knows only the old name.
@@ -234,7 +235,8 @@ class FlowVLAPolicy:
         codes = self.vq.encode(np.stack(images)).numpy()
         proprio = None
         if self.cfg.proprio:
-            proprio = S.bin_proprio(obs["proprio"], *self.proprio_range, self.cfg.proprio_bins)
+            features = proprio_features(np.asarray(obs["proprio"])[None], self.cfg.proprio_rep)
+            proprio = S.bin_proprio(features[0], *self.proprio_range, self.cfg.proprio_bins)
         return S.observation(self.vocab, codes[0], codes[1] if self.cfg.wrist else None,
                              proprio)
 

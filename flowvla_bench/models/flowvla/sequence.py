@@ -127,5 +127,7 @@ def stage2(vocab: Vocabulary, text: list[int], frames: Seq, actions: Seq,
 
 def bin_proprio(proprio: np.ndarray, low: np.ndarray, high: np.ndarray, bins: int) -> np.ndarray:
     """Proprio scaled by its dataset 1st/99th quantiles (``low``, ``high``) into ``bins``."""
-    x = (np.asarray(proprio, np.float64) - low) / np.maximum(high - low, 1e-8)
+    span = high - low
+    # a dimension constant in the data keeps one bin (dividing by ~0 would scatter noise)
+    x = (np.asarray(proprio, np.float64) - low) / np.where(span > 1e-8, span, 1.0)
     return np.clip(np.round(x * (bins - 1)), 0, bins - 1).astype(np.int64)

@@ -135,7 +135,7 @@ def _train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None) -> Pa
                         cfg.phases if args.stage == 2 else 1)
         for split in ("train", "val"))
     vocab = _vocabulary(files, vq, fast, cfg.proprio_bins)
-    prange = D.proprio_stats(episodes)
+    prange = D.proprio_stats(episodes, cfg.proprio_rep)
     samples = D.build_samples(episodes, vocab, cfg, args.stage, prange)
     val_samples = (D.build_samples(val_episodes, vocab, cfg, args.stage, prange)
                    if val_episodes else [])
