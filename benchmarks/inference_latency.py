@@ -157,7 +157,7 @@ def measure(ckpt: str, decoders: list[str], threads: int, n_tok: int, repeats: i
 def prefill_agreement(ckpt: str, data: str, repeats: int) -> dict:
     """fp32 and bf16 prefill side by side on recorded demos (see the module docstring)."""
     from flowvla_bench.data.layout import IMAGE_OBS, demo_files, demo_names, open_dataset, read_demo
-    from flowvla_bench.models.flowvla.dataset import PROPRIO_KEYS
+    from flowvla_bench.models.proprio import PROPRIO_KEYS
 
     agents = {p: FlowVLAPolicy(checkpoint=Path(ckpt), prefill=p) for p in ("fp32", "bf16")}
     chunk = agents["fp32"].execute

@@ -34,6 +34,7 @@ from flowvla_bench.harness.agent import build_agent, checkpoint_hash, load_spec
 from flowvla_bench.harness.tables import markdown_table
 from flowvla_bench.models.flowvla import dataset as D
 from flowvla_bench.models.flowvla.model import load_checkpoint, load_tokenizer, sequence_loss
+from flowvla_bench.models.proprio import PROPRIO_KEYS
 from flowvla_bench.provenance import provenance
 
 
@@ -48,7 +49,7 @@ def action_error(agent, files: list[Path], chunk: int, first: int | None = None)
             for name in demo_names(f):
                 base = f"data/{name}"
                 actions, kf = read(f, f"{base}/actions"), read(f, f"{base}/obs/keyframe_index")
-                proprio = np.concatenate([read(f, f"{base}/obs/{k}") for k in D.PROPRIO_KEYS], 1)
+                proprio = np.concatenate([read(f, f"{base}/obs/{k}") for k in PROPRIO_KEYS], 1)
                 rows = None if first is None else slice(0, first)  # frames of kf[:first]
                 views = {k: read(f, f"{base}/obs/{k}", rows) for k in ("agentview_rgb",
                                                                        "eye_in_hand_rgb")}

@@ -1,7 +1,7 @@
 """The two baseline networks over one observation encoder.
 
 Both take a batch of tensors (``agentview``/``wrist`` images in [0, 1] as (B, 3, H, W),
-``proprio`` (B, P) features (``dataset.proprio_features``) and ``actions`` (B, chunk, 7)
+``proprio`` (B, P) features (``models/proprio.py``) and ``actions`` (B, chunk, 7)
 normalised to [-1, 1], and the language as
 ``instruction`` (B,) indices into the table below or ``lang`` (B, 384) vectors). Calling
 the network gives the training loss (so DDP sees a forward); ``predict`` gives a chunk in
