@@ -37,8 +37,7 @@ from flowvla_bench.models.flowvla.dataset import data_hash
 from flowvla_bench.models.normalise import Normaliser
 from flowvla_bench.models.proprio import PROPRIO_KEYS, proprio_features
 
-__all__ = ["Samples", "Normaliser", "load_samples", "data_hash", "resize", "proprio_features",
-           "draw_weights"]
+__all__ = ["Samples", "Normaliser", "load_samples", "data_hash", "resize", "draw_weights"]
 
 
 def draw_weights(gripper: np.ndarray, steps: np.ndarray, boost: float, window: int

@@ -25,8 +25,9 @@ import torch
 
 from flowvla_bench.models.baselines.checkpoint import CheckpointError, load_checkpoint
 from flowvla_bench.models.baselines.config import KINDS
-from flowvla_bench.models.baselines.dataset import Normaliser, proprio_features, resize
+from flowvla_bench.models.baselines.dataset import Normaliser, resize
 from flowvla_bench.models.normalise import executable
+from flowvla_bench.models.proprio import proprio_features
 
 logger = logging.getLogger(__name__)
 
