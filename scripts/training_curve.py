@@ -71,16 +71,16 @@ def main(argv: list[str] | None = None) -> None:
                        "ci_high": hi, "grasp": float(episodes["grasp"].mean()),
                        "records": records})
     fig, (ax_loss, ax_success) = plt.subplots(1, 2, figsize=(10, 3.8))
-    for label, d in runs.items():
+    for i, (label, d) in enumerate(runs.items()):  # one colour per run in both panels
         val = pd.DataFrame([r for r in read_log(Path(d)) if r["kind"] == "val"])
         ax_loss.plot(minutes[label].reindex(val["step"]).values, val[f"loss_{args.loss}"],
-                     label=label)
+                     label=label, color=f"C{i}")
         mine = [q for q in points if q["run"] == label]
         if mine:
             frame = pd.DataFrame(mine).sort_values("train_minutes")
             err = [100 * (frame.success - frame.ci_low), 100 * (frame.ci_high - frame.success)]
             ax_success.errorbar(frame.train_minutes, 100 * frame.success, yerr=err, fmt="o-",
-                                capsize=3, label=label)
+                                capsize=3, label=label, color=f"C{i}")
     ax_loss.set(xlabel="training wall time (min)", ylabel=f"held-out {args.loss} CE")
     ax_success.set(xlabel="training wall time (min)", ylabel="success % (95% Wilson)",
                    ylim=(0, 100), xlim=(0, None))
