@@ -56,6 +56,8 @@ def test_binarize_gripper_sets_only_the_gripper_to_its_sign(policy_ckpt):
     raw, binary = chunks
     np.testing.assert_array_equal(binary[:, :6], raw[:, :6])
     np.testing.assert_array_equal(binary[:, 6], np.where(raw[:, 6] >= 0, 1.0, -1.0))
+    with pytest.raises(ValueError, match="binarize_gripper must be true or false, got 'no'"):
+        FlowVLAPolicy(checkpoint=policy_ckpt, binarize_gripper="no")
 
 
 def test_proprio_goes_in_as_rot6d_bins(synthetic, policy_ckpt, tmp_path):  # noqa: F811

@@ -49,6 +49,14 @@ class Normaliser:
         return Normaliser(np.asarray(low, np.float64), np.asarray(high, np.float64))
 
 
+def gripper_flag(value) -> bool:
+    """The ``binarize_gripper`` setting, refused unless it is true or false (a spec's
+    ``--set binarize_gripper=no`` would otherwise read as a true string)."""
+    if not isinstance(value, bool | np.bool_):
+        raise ValueError(f"binarize_gripper must be true or false, got {value!r}")
+    return bool(value)
+
+
 def executable(chunk: np.ndarray, steps: int, binarize_gripper: bool) -> np.ndarray:
     """The first ``steps`` actions of ``chunk``, clipped to the action box; with
     ``binarize_gripper`` the gripper (last dimension) is -1 or +1 by its sign, as in the

@@ -26,7 +26,7 @@ import torch
 from flowvla_bench.models.baselines.checkpoint import CheckpointError, load_checkpoint
 from flowvla_bench.models.baselines.config import KINDS
 from flowvla_bench.models.baselines.dataset import Normaliser, resize
-from flowvla_bench.models.normalise import executable
+from flowvla_bench.models.normalise import executable, gripper_flag
 from flowvla_bench.models.proprio import proprio_features
 
 logger = logging.getLogger(__name__)
@@ -55,7 +55,7 @@ class BaselinePolicy:
         self.execute = execute or self.cfg.execute
         if not 1 <= self.execute <= self.cfg.chunk:
             raise ValueError(f"execute must be in 1..{self.cfg.chunk}, got {execute}")
-        self.binarize_gripper = bool(binarize_gripper)
+        self.binarize_gripper = gripper_flag(binarize_gripper)
         self.inference_steps = inference_steps or self.cfg.inference_steps
         if self.cfg.kind == "diffusion" and not 1 <= self.inference_steps <= \
                 self.cfg.train_timesteps:

@@ -32,7 +32,7 @@ from transformers import DynamicCache, LlamaForCausalLM, LogitsProcessor
 
 from flowvla_bench.models.flowvla import sequence as S
 from flowvla_bench.models.flowvla.model import CheckpointError, load_checkpoint, load_tokenizer
-from flowvla_bench.models.normalise import executable
+from flowvla_bench.models.normalise import executable, gripper_flag
 from flowvla_bench.models.proprio import proprio_features
 
 logger = logging.getLogger(__name__)
@@ -206,7 +206,7 @@ class FlowVLAPolicy:
         if not 1 <= self.execute <= self.fast.chunk:
             raise ValueError(f"execute must be in 1..{self.fast.chunk}, got {execute}")
         self.max_action_tokens = max_action_tokens
-        self.binarize_gripper = bool(binarize_gripper)
+        self.binarize_gripper = gripper_flag(binarize_gripper)
         # <eoa> may not come before min_action_tokens: a chunk has at least one FAST token.
         self.min_action_tokens = 1
         self.no_eoa = ActionOnly(self.vocab.action_ids(), self.vocab.size)
