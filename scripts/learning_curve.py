@@ -27,7 +27,7 @@ from flowvla_bench.experiments.sweeps import command_line
 from flowvla_bench.harness.agent import load_spec
 from flowvla_bench.harness.runner import RunConfig, run
 from flowvla_bench.harness.tables import wilson_interval
-from flowvla_bench.models.trainer import read_log
+from flowvla_bench.models.trainer import train_seconds
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -59,8 +59,7 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     suite = get_suite(args.suite)
     out = args.out or args.run / "curve"
-    seconds = pd.DataFrame([r for r in read_log(args.run) if r["kind"] == "train"])
-    seconds = seconds.set_index("step")["seconds"].cumsum()
+    seconds = train_seconds(args.run)
     rows = []
     for step, folder in checkpoints(args.run):
         spec = load_spec(args.agent, checkpoint=str(folder))

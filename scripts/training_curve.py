@@ -23,7 +23,7 @@ import pandas as pd
 
 from flowvla_bench.cli import exit_on_bad_input
 from flowvla_bench.harness.tables import wilson_interval
-from flowvla_bench.models.trainer import read_log
+from flowvla_bench.models.trainer import read_log, train_seconds
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -38,10 +38,10 @@ def _pair(text: str, sep: str, what: str) -> tuple[str, str]:
 
 def minutes_at(run: Path) -> pd.Series:
     """Training minutes up to each step, summed from the run's train rows."""
-    rows = pd.DataFrame([r for r in read_log(run) if r["kind"] == "train"])
-    if rows.empty:
+    seconds = train_seconds(run)
+    if not seconds:
         raise ValueError(f"{run}: log.jsonl has no train rows")
-    return rows.set_index("step")["seconds"].cumsum() / 60
+    return pd.Series(seconds) / 60
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -19,7 +19,7 @@ from flowvla_bench.data.layout import DatasetError
 from flowvla_bench.models.fast import FASTTokenizer
 from flowvla_bench.models.flowvla.model import CheckpointError, load_checkpoint
 from flowvla_bench.models.flowvla.train import TrainArgs, train
-from flowvla_bench.models.trainer import read_log
+from flowvla_bench.models.trainer import read_log, train_seconds
 from flowvla_bench.models.vq import VQTokenizer, get_config
 
 INSTRUCTIONS = ["push the red square right", "push the blue square down"]
@@ -121,6 +121,15 @@ def test_stage1_lowers_flow_and_frame_loss(stage1_ckpt):
     for key in ("loss", "loss_flow", "loss_frame"):
         first, last = mean_loss(rows, key, True), mean_loss(rows, key, False)
         assert last < 0.8 * first, f"{key} did not fall enough: {first:.3f} -> {last:.3f}"
+
+
+def test_train_seconds_sum_the_train_rows_up_to_each_step(stage1_ckpt):
+    _, out = stage1_ckpt
+    rows = [r for r in read_log(out) if r["kind"] == "train"]
+    upto = train_seconds(out)
+    assert sorted(upto) == [r["step"] for r in rows]
+    assert upto[10] == pytest.approx(sum(r["seconds"] for r in rows[:10]))
+    assert upto[30] == pytest.approx(sum(r["seconds"] for r in rows))
 
 
 def test_held_out_demos_give_a_validation_loss_that_falls(stage1_ckpt):

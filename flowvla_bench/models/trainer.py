@@ -98,6 +98,16 @@ def read_log(out: str | Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
+def train_seconds(out: str | Path) -> dict[int, float]:
+    """Training wall time up to each step, summed from the log's train rows."""
+    total, upto = 0.0, {}
+    for row in read_log(out):
+        if row["kind"] == "train":
+            total += row["seconds"]
+            upto[row["step"]] = total
+    return upto
+
+
 def _state(module: torch.nn.Module) -> dict[str, torch.Tensor]:
     return {k: v.detach().cpu().contiguous() for k, v in module.state_dict().items()}
 

@@ -28,6 +28,7 @@ import numpy as np
 
 from flowvla_bench.models.flowvla.config import FlowVLAConfig
 from flowvla_bench.models.flowvla.vocab import Vocabulary
+from flowvla_bench.models.normalise import Normaliser
 
 KINDS = ("special", "text", "frame", "flow", "action", "proprio")
 
@@ -127,7 +128,6 @@ def stage2(vocab: Vocabulary, text: list[int], frames: Seq, actions: Seq,
 
 def bin_proprio(proprio: np.ndarray, low: np.ndarray, high: np.ndarray, bins: int) -> np.ndarray:
     """Proprio scaled by its dataset 1st/99th quantiles (``low``, ``high``) into ``bins``."""
-    span = high - low
-    # a dimension constant in the data keeps one bin (dividing by ~0 would scatter noise)
-    x = (np.asarray(proprio, np.float64) - low) / np.where(span > 1e-8, span, 1.0)
+    # Normaliser keeps a dimension constant in the data at one bin (no division by ~0)
+    x = (Normaliser(low, high).normalise(proprio) + 1.0) / 2.0
     return np.clip(np.round(x * (bins - 1)), 0, bins - 1).astype(np.int64)
