@@ -19,7 +19,7 @@ from pathlib import Path
 
 from flowvla_bench.cli import exit_on_bad_input
 from flowvla_bench.experiments import sweeps
-from flowvla_bench.experiments.pages import PAPER_PAGES
+from flowvla_bench.experiments.pages import ABLATION_SWEEP, PAPER_PAGES
 from flowvla_bench.harness.leaderboard import load_results, render
 
 MODES = ("full", "no_cot", "no_flow_loss", "grouped")
@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> None:
             stage2 = sweeps.train_cell(budget, cell, root)
             out = results / f"ablation-sweep_{cell.agent}_{budget.suite}.jsonl"
             records = sweeps.evaluate(budget, cell, stage2 / "last", out, command,
-                                      sweep="ablations")
+                                      sweep=ABLATION_SWEEP)
             print(f"{cell.name}: {sum(r['success'] for r in records)}/{len(records)} successes")
 
     # 2. the table, from every record of this sweep (mean ± std across seeds)

@@ -69,4 +69,7 @@ def test_the_world_model_imagines_and_the_policy_acts_in_the_env(pipeline):
     assert r["success"] or r["failure_reason"] == "step limit 30 reached", r["failure_reason"]
     assert r["agent"] == "flowvla" and r["steps"] <= 30 and r["checkpoint_hash"]
     meta = json.loads((pipeline / "s2" / "last" / "meta.json").read_text())
+    step = json.loads((pipeline / "s2" / "last" / "config.json").read_text())["step"]
+    assert (r["train_mode"], r["train_step"], r["train_config"]) == (
+        "full", step, meta["config_name"]), "what the ablation page pairs arms on"
     assert meta["episodes"] == 3 and meta["init"].endswith("last")

@@ -223,3 +223,32 @@ def test_generic_board_builds_alone_and_pages_above_claim_their_records(tmp_path
     assert "100.0%" in claimed["libero.md"], "the generic tables leave claimed records out"
     leaderboard.build(tmp_path, (mine,))
     assert (tmp_path / "mine.md").read_text() == "6" and leaderboard.check(tmp_path, (mine,)) == []
+
+
+def test_ablation_page_pairs_the_modes_of_one_study_and_keeps_claimed_arms_off_libero(tmp_path):
+    arm = {"data_hash": "d1", "train_config": "mini", "checkpoint_hash": "c"}
+
+    def arms(agent, mode, step, wins, **kw):  # 10 states of task 0: the first `wins` solved
+        return [episode(agent, "libero_spatial", 0, i, i < wins, train_mode=mode,
+                        train_step=step, train_seed=0,
+                        **{**arm, "checkpoint_hash": f"{agent}{step}"}, **kw)
+                for i in range(10)]
+
+    write(tmp_path, "full.jsonl", arms("flowvla-dart", "full", 10000, 8))
+    write(tmp_path, "arms.jsonl", arms("flowvla-dart", "full", 5000, 6, sweep="ablations")
+          + arms("flowvla-no-cot", "no_cot", 5000, 2, sweep="ablations"))
+    build(tmp_path)
+    assert check(tmp_path) == []
+    text = (tmp_path / "ablations.md").read_text()
+    ten, five = text.split("## Spatial: mini, stage 2 10,000 steps, demos `d1`")[1].split(
+        "## Spatial: mini, stage 2 5,000 steps, demos `d1`")
+    assert "| full (`flowvla-dart`) | 80.0% [" in ten and "| no CoT | not run |" in ten
+    assert "| full (`flowvla-dart`) | 60.0% [" in five
+    assert "| no CoT (`flowvla-no-cot`) | 20.0% [" in five and "-40.0 [" in five
+    assert ", 10 states, p = 0.12" in five, "4 states better for full, none worse: 2 * 0.5^4"
+    libero = (tmp_path / "libero.md").read_text()
+    assert "80.0% [" in libero and "60.0%" not in libero and "flowvla-no-cot" not in libero, \
+        "the claimed 5,000-step arms count on the ablation page only"
+    per_seed = (tmp_path / "ablations.csv").read_text().splitlines()
+    assert per_seed[0].startswith("suite,states,joint,data_hash,train_config,train_step,mode")
+    assert len(per_seed) == 4, "one row per (study, mode, seed)"

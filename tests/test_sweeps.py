@@ -132,7 +132,8 @@ def test_publishing_twice_copies_whole_files_and_builds_the_same_leaderboard(tmp
     rec = {"agent": "flowvla", "suite": SUITE, "task_index": 0, "task": "t", "trial": 0,
            "success": True, "steps": 5, "max_steps": 10, "train_seed": 0, "variant": None,
            "checkpoint": "c", "checkpoint_hash": "h", "version": "0.1.0", "git_sha": "abc",
-           "command": "python scripts/ablation_sweep.py", "kind": "episode"}
+           "command": "python scripts/ablation_sweep.py", "kind": "episode",
+           "sweep": "ablations", "train_mode": "full", "train_step": 3, "data_hash": "d"}
     results = tmp_path / "sweep"
     results.mkdir()
     (results / "ablation-sweep_flowvla_x.jsonl").write_text(json.dumps(rec) + "\n")
@@ -208,7 +209,7 @@ def test_ablation_sweep_killed_mid_way_resumes_without_recomputing_or_duplicatin
     table = (out / "ablations" / SUITE / "ablations.md").read_text()
     rows = {line.split(" | ")[0] for line in table.splitlines() if "% [" in line}
     assert rows == {"| full (`flowvla`)", "| no CoT (`flowvla-no-cot`)"}, table
-    assert "| grouped (`flowvla-grouped`) | not run |" in table
+    assert "| grouped | not run |" in table
 
 
 
@@ -222,8 +223,8 @@ def test_ablation_sweep_of_all_four_modes_publishes_a_leaderboard_that_passes_ch
     assert table == (out / "ablations" / SUITE / "ablations.md").read_text()
     assert NOT_RUN not in table.split("## How")[0], "all four modes have a result"
     assert check(board) == [], "the published records carry provenance and the tables match"
-    per_seed = (board / "episodes.csv").read_text()
-    assert per_seed.count("flowvla") == 4 and "ci_low" in per_seed
+    per_seed = (board / "ablations.csv").read_text()
+    assert per_seed.count(",seed,0,") == 4 and "ci_low" in per_seed
 
     again = run_sweep(cmd)  # a finished sweep: nothing to do, the same tables
     assert ": training " not in again.stderr, "a finished sweep trained again"

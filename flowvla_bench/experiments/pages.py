@@ -10,27 +10,36 @@ which only ``convergence.md`` counts.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import pandas as pd
 
 from flowvla_bench.experiments import convergence
 from flowvla_bench.harness.leaderboard import (
     CELL_NOTE,
     HEADER,
+    JOINT,
     LIBERO_SUITES,
     NOT_RUN,
     Pages,
-    cells_by,
     few_note,
+    is_joint,
     page,
     provenance_section,
+    states_label,
 )
-from flowvla_bench.harness.tables import format_cell, format_grasp, markdown_table
+from flowvla_bench.harness.tables import (
+    format_cell,
+    format_grasp,
+    markdown_table,
+    paired_table,
+    records_frame,
+    success_table,
+    to_csv_frame,
+)
 
-# Agent spec names of the paper's ablations (Q4), in table order.
-ABLATIONS = {"flowvla": "full", "flowvla-no-cot": "no CoT",
-             "flowvla-no-flow-loss": "no flow loss", "flowvla-grouped": "grouped"}
+# The paper's ablations (Q4) by training mode, in table order.
+MODE_LABELS = {"full": "full", "no_cot": "no CoT", "no_flow_loss": "no flow loss",
+               "grouped": "grouped"}
+ABLATION_SWEEP = "ablations"
 WORLD_MODEL_AGENTS = {"flowvla": "FlowVLA", "flowvla-no-cot": "no CoT (UniVLA-style)",
                       "flowvla-no-flow-loss": "no flow loss (flow tokens unsupervised)",
                       "copy-last-frame": "reference: copy v_t, zero flow",
@@ -38,22 +47,95 @@ WORLD_MODEL_AGENTS = {"flowvla": "FlowVLA", "flowvla-no-cot": "no CoT (UniVLA-st
 WORLD_MODEL_METRICS = {"flow_epe": "flow EPE (px) ↓", "psnr": "PSNR (dB) ↑", "ssim": "SSIM ↑"}
 
 
-def ablations_md(df: pd.DataFrame, records: list[dict]) -> str:
-    df = df[df["agent"].isin(list(ABLATIONS))] if len(df) else df
-    suites = sorted(df["suite"].unique()) if len(df) else list(LIBERO_SUITES)
-    cells = cells_by(df, ["agent", "suite"])
+def ablation_arm(record: dict) -> bool:
+    """An episode of a FlowVLA training whose mode, size and step its record names (the
+    checkpoint's provenance), in the default scene: an arm of some ablation study."""
+    return (record.get("kind", "episode") == "episode" and record.get("variant") is None
+            and record.get("train_mode") in MODE_LABELS and record.get("train_step") is not None
+            and not is_convergence(record))
 
-    def rows(fmt: Callable[[pd.Series], str]) -> list[list[str]]:
-        return [[f"{label} (`{a}`)", *[fmt(cells[(a, s)]) if (a, s) in cells else NOT_RUN
-                                       for s in suites]] for a, label in ABLATIONS.items()]
 
-    body = (markdown_table(["variant", *suites], rows(format_cell)) + few_note(cells)
-            + "\n\n### Grasp (partial success)\n\nThe share of the same episodes in which "
-            "the target object was grasped at some step.\n\n"
-            + markdown_table(["variant", *suites], rows(format_grasp)))
+def claimed_by_ablations(record: dict) -> bool:
+    """Arms kept off the generic tables (the sweeps', and arms a later recipe superseded
+    there): only the ablation page counts them."""
+    return record.get("sweep") == ABLATION_SWEEP
+
+
+def study_of(record: dict) -> tuple:
+    """Trainings that differ only in mode: same suite, initial states, demos, size, steps."""
+    return (record["suite"], states_label(record), is_joint(record), record.get("data_hash"),
+            record.get("train_config"), int(record["train_step"]))
+
+
+def _study_order(key: tuple) -> tuple:
+    suite, states, joint, _, _, step = key
+    return (list(LIBERO_SUITES).index(suite) if suite in LIBERO_SUITES else len(LIBERO_SUITES),
+            suite, bool(states), states, joint, -step)
+
+
+STUDY_COLUMNS = ["suite", "states", "joint", "data_hash", "train_config", "train_step"]
+
+
+def _study_cells(arms: list[dict]) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(cells, per_seed) of a study, one cell per mode (in the ``agent`` column)."""
+    df = records_frame(arms)
+    df["agent"] = df["train_mode"]
+    return success_table(df, by=["agent"])
+
+
+def _study_md(key: tuple, arms: list[dict], cells: pd.DataFrame) -> str:
+    suite, states, joint, data, config, step = key
+    title = " ".join(filter(None, [LIBERO_SUITES.get(suite, suite), JOINT * joint, states]))
+    by_mode = {m: [r for r in arms if r["train_mode"] == m] for m in MODE_LABELS}
+    cell_of = {row["agent"]: row for _, row in cells.iterrows()}
+    rows = []
+    for mode, label in MODE_LABELS.items():
+        recs = by_mode[mode]
+        if not recs:
+            rows.append([label, NOT_RUN, NOT_RUN, NOT_RUN])
+            continue
+        agents = ", ".join(f"`{a}`" for a in sorted({r["agent"] for r in recs}))
+        delta = "—"
+        if by_mode["full"] and mode != "full":
+            try:
+                (_, d), = paired_table(by_mode["full"], recs)
+                delta = (f"{100 * d.diff:+.1f} [{100 * d.ci_low:+.1f}, {100 * d.ci_high:+.1f}]"
+                         f", {d.n} states, p = {d.p_value:.2g}")
+            except ValueError:  # no shared state
+                delta = "no shared states"
+        rows.append([f"{label} ({agents})", format_cell(cell_of[mode]),
+                     format_grasp(cell_of[mode]), delta])
+    return (f"## {title}: {config}, stage 2 {step:,} steps, demos `{data}`\n\n"
+            + markdown_table(["variant", "success", "grasp", "− full (95% paired CI)"], rows)
+            + few_note(cell_of))
+
+
+def ablations_page(records: list[dict]) -> tuple[str, str]:
+    """``ablations.md`` and ``ablations.csv`` (per training seed, with its own interval)."""
+    arms = [r for r in records if ablation_arm(r)]
+    studies: dict[tuple, list[dict]] = {}
+    for r in arms:
+        studies.setdefault(study_of(r), []).append(r)
+    sections, frames = [], []
+    for key in sorted(studies, key=_study_order):
+        cells, per_seed = _study_cells(studies[key])
+        sections.append(_study_md(key, studies[key], cells))
+        frames.append(to_csv_frame(cells, per_seed, ["agent"]).rename(columns={"agent": "mode"})
+                      .assign(**dict(zip(STUDY_COLUMNS, key, strict=True))))
+    body = "\n\n".join(sections) or f"{NOT_RUN}: no FlowVLA records name their mode and step yet."
+    csv = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(
+        columns=[*STUDY_COLUMNS, "mode"])
+    csv = csv[[*STUDY_COLUMNS, *[c for c in csv.columns if c not in STUDY_COLUMNS]]]
     intro = ("FlowVLA ablations (paper Q4): the full model against no visual CoT, no flow "
-             "loss, and the grouped sequence, trained on the same data. " + CELL_NOTE)
-    return page("Ablations", intro, body, records)
+             "loss, and the grouped sequence. A study is the trainings that differ only in "
+             "mode: the same suite, initial states, demos (data hash), size and stage-2 steps, "
+             "as each record's checkpoint provenance says. The last column is the arm's "
+             "success minus full's on the (task, initial state) pairs both ran, each side "
+             "averaged over its training seeds there, with a bootstrap interval over those "
+             "states and a sign-test p. "
+             + CELL_NOTE.replace("`episodes.csv`", "`ablations.csv`"))
+    return (page("Ablations", intro, body, arms),
+            csv.to_csv(index=False, float_format="%.6g"))
 
 
 def _seed_cell(g: pd.DataFrame) -> str:
@@ -100,8 +182,8 @@ def paper_text(records: list[dict], df: pd.DataFrame, episodes: list[dict]) -> d
     wm = pd.DataFrame.from_records(wm_records) if wm_records else pd.DataFrame(
         columns=["agent", "suite", "metric", "horizon", "value", "n", "train_seed"])
     conv = [r for r in records if is_convergence(r)]
-    out = {"ablations.md": ablations_md(df, [r for r in episodes if r["agent"] in ABLATIONS]),
-           "world_model.md": world_model_md(wm, wm_records)}
+    out = {"world_model.md": world_model_md(wm, wm_records)}
+    out["ablations.md"], out["ablations.csv"] = ablations_page(records)
     out["convergence.md"], out["convergence.csv"] = convergence.page(
         conv, HEADER, provenance_section(conv))
     return out
@@ -116,4 +198,5 @@ def paper_images(records: list[dict]) -> dict[str, bytes]:
                                                 f"{suites}: stage-2 step (paper Q3)")}
 
 
-PAPER_PAGES = Pages(text=paper_text, images=paper_images, claims=is_convergence)
+PAPER_PAGES = Pages(text=paper_text, images=paper_images,
+                    claims=lambda r: is_convergence(r) or claimed_by_ablations(r))

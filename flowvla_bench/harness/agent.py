@@ -204,9 +204,9 @@ def check_chunk(chunk: Any) -> tuple[np.ndarray | None, str | None]:
     return arr, None
 
 
-def _checkpoint_meta(path: Path | None) -> dict[str, Any]:
+def _checkpoint_meta(path: Path | None, name: str = "meta.json") -> dict[str, Any]:
     """A checkpoint folder's ``meta.json`` (FlowVLA and the baselines write one), or {}."""
-    meta_file = None if path is None else Path(path) / "meta.json"
+    meta_file = None if path is None else Path(path) / name
     if meta_file is None or not meta_file.is_file():
         return {}
     try:
@@ -217,13 +217,20 @@ def _checkpoint_meta(path: Path | None) -> dict[str, Any]:
 
 
 def checkpoint_provenance(path: Path | None) -> dict[str, Any]:
-    """What a checkpoint says it was trained on: ``data_hash``, ``train_git_sha`` and
-    ``train_suites`` (the suites of its demos; several for joint training)."""
+    """What a checkpoint says it was trained on: ``data_hash``, ``train_git_sha``,
+    ``train_suites`` (the suites of its demos; several for joint training), and where the
+    checkpoint records them, ``train_config`` (the named size), ``train_mode`` (FlowVLA's)
+    and ``train_step`` (the step it was saved at): the ablation page pairs on these."""
     meta = _checkpoint_meta(path)
-    out = {"data_hash": meta.get("data_hash"), "train_git_sha": meta.get("git_sha")}
+    out = {"data_hash": meta.get("data_hash"), "train_git_sha": meta.get("git_sha"),
+           "train_config": meta.get("config_name"),
+           "train_mode": (meta.get("args") or {}).get("mode")}
     out = {k: str(v) for k, v in out.items() if v}
     if meta.get("suites"):
         out["train_suites"] = list(meta["suites"])
+    step = _checkpoint_meta(path, "config.json").get("step")
+    if isinstance(step, int):
+        out["train_step"] = step
     return out
 
 

@@ -306,10 +306,20 @@ def row_agent(record: dict[str, Any]) -> str:
     on the demos of several suites at once (as the paper's LIBERO models are), and
     ``(states before C)`` when it ran on initial states that commit C replaced (an unknown
     digest D: ``(states before D)``, D its first 8 characters), one row per generation."""
-    joint = len(record.get("train_suites") or []) > 1
+    return " ".join([record["agent"], *[JOINT] * is_joint(record),
+                     *[states_label(record)] * on_earlier_states(record)])
+
+
+def is_joint(record: dict[str, Any]) -> bool:
+    return len(record.get("train_suites") or []) > 1
+
+
+def states_label(record: dict[str, Any]) -> str:
+    """``(states before C)`` for a record on initial states commit C replaced, else ""."""
+    if not on_earlier_states(record):
+        return ""
     ran = record.get("init_states") or ""
-    earlier = [EARLIER.format(REPLACED_BY.get(ran, ran[:8]))] * on_earlier_states(record)
-    return " ".join([record["agent"], *[JOINT] * joint, *earlier])
+    return EARLIER.format(REPLACED_BY.get(ran, ran[:8]))
 
 
 def _selected(records: list[dict], keep: Callable[[dict], bool]) -> list[dict]:
