@@ -147,6 +147,30 @@ def test_publishing_twice_copies_whole_files_and_builds_the_same_leaderboard(tmp
 
 
 # ------------------------------------------------------------------ the sweep, killed
+def test_stage_2_can_train_on_other_demos_with_its_own_phases(synthetic, tmp_path):  # noqa: F811
+    from flowvla_bench.data.layout import DatasetError
+    from flowvla_bench.experiments.sweeps import train_cell
+
+    data = synthetic[0]
+    clean = tmp_path / "clean" / data.name  # a second folder of the same suite's demos
+    shutil.copytree(data, clean)
+    plain, mixed = budget(synthetic), budget(synthetic, stage2_data=[data, clean])
+    cell = Cell("full", 0)
+    stage2 = train_cell(mixed, cell, tmp_path / "sweep")
+    stage1 = next(cell.folder(tmp_path / "sweep", mixed).glob("stage1-*"))
+    specs = [json.loads((d / "spec.json").read_text()) for d in (stage1, stage2)]
+    assert specs[0]["data_hash"] == plain.hashes[1]["data_hash"], "stage 1 on --data alone"
+    assert specs[1]["data_hash"] != specs[0]["data_hash"] and "phases" not in specs[1]
+    meta = json.loads((stage2 / "last" / "meta.json").read_text())
+    assert len(meta["data"]) == 2 * len(list(data.glob("*.hdf5")))
+    assert f"stage 2 2 steps on {data} + {clean}," in mixed.statement()
+    # --phases reaches stage 2's sampler (these demos store keyframes only, so it refuses)
+    phased = budget(synthetic, stage2_data=[data, clean], phases=2)
+    assert "(2 phases)" in phased.statement()
+    with pytest.raises(DatasetError, match="phases=2 needs a frame at every step"):
+        train_cell(phased, cell, tmp_path / "sweep2")
+
+
 def sweep_command(synthetic, out, *extra):  # noqa: F811
     data, vq, fast = synthetic
     return [sys.executable, str(REPO / "scripts" / "ablation_sweep.py"), "--suite", SUITE,

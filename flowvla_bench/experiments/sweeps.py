@@ -20,6 +20,10 @@ Layout under ``--out`` (stage 1 is shared by both sweeps when they share ``--out
 
     train/<suites>/<config>/<mode>/frac<F>/seed<S>/stage1-<steps>[-wrist][-bf16]/
     train/<suites>/<config>/<mode>/frac<F>/seed<S>/stage2-<steps>[-every<N>][-wrist][-proprio][-bf16]/
+
+``--stage2-data`` trains stage 2 on other demo folders than stage 1 (e.g. clean + DART demos
+after a world model on the DART ones), and ``--phases`` sets its samples per keyframe
+interval; both are in the stage-2 ``spec.json``, so a folder trained otherwise is refused.
     ablations/<suite>/results/*.jsonl, ablations.md, episodes.csv
     convergence/<suite>/results/*.jsonl, convergence.csv, convergence.png, convergence.md
 """
@@ -51,6 +55,8 @@ class Budget:
     suite: str  # the suite evaluated
     config: str = "mini"
     data: Path | list[Path] | None = None  # demo folder(s) trained on (None: data/<suite>)
+    stage2_data: list[Path] | None = None  # stage 2's demo folders (None: the same as stage 1's)
+    phases: int | None = None  # stage-2 samples per keyframe interval (None: the config's)
     vq: Path = Path("ckpt/vq-mini")
     fast: Path | None = None  # None: ckpt/fast-<suite>
     stage1_steps: int | None = None  # None: the named config's
@@ -71,6 +77,11 @@ class Budget:
     def data_dirs(self) -> list[Path]:
         data = self.data or f"data/{self.suite}"
         return [Path(data)] if isinstance(data, (str, Path)) else [Path(d) for d in data]
+
+    def stage_dirs(self, stage: int) -> list[Path]:
+        """The demo folders stage ``stage`` trains on."""
+        return [Path(d) for d in self.stage2_data] if stage == 2 and self.stage2_data \
+            else self.data_dirs
 
     @cached_property
     def trained_on(self) -> str:
@@ -104,8 +115,9 @@ class Budget:
         from flowvla_bench.harness.runner import trial_states
 
         suite = get_suite(self.suite)  # first: an unknown suite names the valid ones
-        for flag, path in (*(("--data", d) for d in self.data_dirs), ("--vq", self.vq),
-                           ("--fast", self.fast_dir)):
+        for flag, path in (*(("--data", d) for d in self.data_dirs),
+                           *(("--stage2-data", d) for d in self.stage2_data or ()),
+                           ("--vq", self.vq), ("--fast", self.fast_dir)):
             if not Path(path).exists():
                 raise ValueError(f"{flag} {path} does not exist")
         trial_states(self.trials, self.trial_stride,
@@ -114,15 +126,17 @@ class Budget:
         self.task_list()
 
     @cached_property
-    def hashes(self) -> dict[str, str]:
-        """Data, VQ and FAST hashes (computed once per sweep process)."""
+    def hashes(self) -> dict[int, dict[str, str]]:
+        """Per stage: its data hash, and the VQ and FAST hashes (computed once per sweep)."""
         from flowvla_bench.data.layout import demo_files
         from flowvla_bench.models.flowvla.dataset import data_hash
         from flowvla_bench.provenance import checkpoint_hash
 
-        return {"data_hash": data_hash(demo_files(self.data_dirs)),
-                "vq_hash": checkpoint_hash(Path(self.vq)),
-                "fast_hash": checkpoint_hash(self.fast_dir)}
+        tokenizers = {"vq_hash": checkpoint_hash(Path(self.vq)),
+                      "fast_hash": checkpoint_hash(self.fast_dir)}
+        one = data_hash(demo_files(self.data_dirs))
+        two = data_hash(demo_files(self.stage_dirs(2))) if self.stage2_data else one
+        return {1: {"data_hash": one, **tokenizers}, 2: {"data_hash": two, **tokenizers}}
 
     def statement(self) -> str:
         """The budget in one line, for tables and plots."""
@@ -132,9 +146,11 @@ class Budget:
         precision = f", {self.precision} training" if self.precision != "fp32" else ""
         stride = (f" (initial states 0, {self.trial_stride}, {2 * self.trial_stride}, ...)"
                   if self.trial_stride > 1 else "")
+        stage2 = (f" on {' + '.join(map(str, self.stage2_data))}" if self.stage2_data else "") \
+            + (f" ({self.phases} phases)" if self.phases else "")
         return (f"config {self.config}, stage 1 {self.steps(1)} steps, stage 2 "
-                f"{self.steps(2)} steps{inputs}{precision}, trials per task {self.trials}"
-                f"{stride} on {tasks}{limit}")
+                f"{self.steps(2)} steps{stage2}{inputs}{precision}, trials per task "
+                f"{self.trials}{stride} on {tasks}{limit}")
 
     @property
     def inputs(self) -> list[str]:
@@ -150,6 +166,10 @@ def add_budget_args(p: argparse.ArgumentParser, default_out: str = "runs/sweeps"
     p.add_argument("--config", default="mini", help="FlowVLA size: tiny, mini, base")
     p.add_argument("--data", nargs="+", help="HDF5 demo folders with flow, several for joint "
                    "training (default data/<suite>)")
+    p.add_argument("--stage2-data", nargs="+", help="stage 2's demo folders (default: --data's)"
+                   ", e.g. clean + DART demos after stage 1 on the DART ones")
+    p.add_argument("--phases", type=int, help="stage-2 samples per keyframe interval "
+                   "(default: the config's; 10 = a sample at every step)")
     p.add_argument("--vq", default="ckpt/vq-mini", help="VQ tokenizer directory")
     p.add_argument("--fast", help="FAST tokenizer directory (default ckpt/fast-<suite>)")
     p.add_argument("--stage1-steps", type=int, help="default: the config's steps")
@@ -176,6 +196,8 @@ def add_budget_args(p: argparse.ArgumentParser, default_out: str = "runs/sweeps"
 
 def budget_from_args(ns: argparse.Namespace) -> Budget:
     budget = Budget(suite=ns.suite, config=ns.config, data=ns.data and [Path(d) for d in ns.data],
+                    stage2_data=ns.stage2_data and [Path(d) for d in ns.stage2_data],
+                    phases=ns.phases,
                     vq=Path(ns.vq), fast=ns.fast and Path(ns.fast),
                     stage1_steps=ns.stage1_steps, stage2_steps=ns.stage2_steps,
                     batch_size=ns.batch_size, save_every=ns.save_every, trials=ns.trials,
@@ -250,13 +272,15 @@ def train_stage(budget: Budget, cell: Cell, stage: int, out: Path, init: Path | 
     steps = budget.steps(stage)
     spec = {"stage": stage, "suite": budget.trained_on, "config": budget.config, "mode": cell.mode,
             "seed": cell.seed, "data_fraction": cell.fraction, "steps": steps,
-            "batch_size": budget.batch_size, "eval_every": eval_every, **budget.hashes,
+            "batch_size": budget.batch_size, "eval_every": eval_every, **budget.hashes[stage],
             "init_hash": checkpoint_hash(init) if init else None}
     # only what is on: folders trained before these options existed still match
     inputs = [name for name in budget.inputs if stage == 2 or name == "wrist"]
     spec.update({name: True for name in inputs})
     if budget.precision != "fp32":
         spec["precision"] = budget.precision
+    if stage == 2 and budget.phases:
+        spec["phases"] = budget.phases
     _claim(out, spec)
     done = trained_step(out)
     if done == steps:
@@ -266,13 +290,15 @@ def train_stage(budget: Budget, cell: Cell, stage: int, out: Path, init: Path | 
         raise ValueError(f"{out}/last is at step {done}, past the {steps} steps asked for")
     logger.info("%s stage %d: training %s (from step %d of %d)", cell.name, stage, out,
                 done, steps)
-    return train(TrainArgs(stage=stage, data=budget.data_dirs, vq=Path(budget.vq),
+    return train(TrainArgs(stage=stage, data=budget.stage_dirs(stage), vq=Path(budget.vq),
                            fast=budget.fast_dir, out=out, config=budget.config,
                            mode=cell.mode, seed=cell.seed, data_fraction=cell.fraction,
                            init=init, steps=steps, batch_size=budget.batch_size,
                            save_every=budget.save_every, eval_every=eval_every,
                            threads=budget.threads, wrist=budget.wrist,
-                           proprio=budget.proprio and stage == 2, precision=budget.precision))
+                           proprio=budget.proprio and stage == 2, precision=budget.precision,
+                           overrides={"phases": budget.phases}
+                           if stage == 2 and budget.phases else None))
 
 
 def train_cell(budget: Budget, cell: Cell, root: Path, eval_every: int = 0) -> Path:
