@@ -154,15 +154,18 @@ def test_stage_2_can_train_on_other_demos_with_its_own_phases(synthetic, tmp_pat
     data = synthetic[0]
     clean = tmp_path / "clean" / data.name  # a second folder of the same suite's demos
     shutil.copytree(data, clean)
-    plain, mixed = budget(synthetic), budget(synthetic, stage2_data=[data, clean])
+    plain = budget(synthetic)
+    mixed = budget(synthetic, stage2_data=[data, clean], holdout_every=2)
     cell = Cell("full", 0)
     stage2 = train_cell(mixed, cell, tmp_path / "sweep")
     stage1 = next(cell.folder(tmp_path / "sweep", mixed).glob("stage1-*"))
     specs = [json.loads((d / "spec.json").read_text()) for d in (stage1, stage2)]
     assert specs[0]["data_hash"] == plain.hashes[1]["data_hash"], "stage 1 on --data alone"
     assert specs[1]["data_hash"] != specs[0]["data_hash"] and "phases" not in specs[1]
+    assert specs[0]["holdout_every"] == specs[1]["holdout_every"] == 2
     meta = json.loads((stage2 / "last" / "meta.json").read_text())
     assert len(meta["data"]) == 2 * len(list(data.glob("*.hdf5")))
+    assert meta["val_episodes"] > 0, "every 2nd demo held out"
     assert f"stage 2 2 steps on {data} + {clean}," in mixed.statement()
     # --phases reaches stage 2's sampler (these demos store keyframes only, so it refuses)
     phased = budget(synthetic, stage2_data=[data, clean], phases=2)

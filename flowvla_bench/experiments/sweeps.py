@@ -22,8 +22,9 @@ Layout under ``--out`` (stage 1 is shared by both sweeps when they share ``--out
     train/<suites>/<config>/<mode>/frac<F>/seed<S>/stage2-<steps>[-every<N>][-wrist][-proprio][-bf16]/
 
 ``--stage2-data`` trains stage 2 on other demo folders than stage 1 (e.g. clean + DART demos
-after a world model on the DART ones), and ``--phases`` sets its samples per keyframe
-interval; both are in the stage-2 ``spec.json``, so a folder trained otherwise is refused.
+after a world model on the DART ones), ``--phases`` sets its samples per keyframe interval,
+and ``--holdout-every`` holds demos out (as ``train --holdout-every``); each is in the
+``spec.json`` it applies to, so a folder trained otherwise is refused.
     ablations/<suite>/results/*.jsonl, ablations.md, episodes.csv
     convergence/<suite>/results/*.jsonl, convergence.csv, convergence.png, convergence.md
 """
@@ -57,6 +58,7 @@ class Budget:
     data: Path | list[Path] | None = None  # demo folder(s) trained on (None: data/<suite>)
     stage2_data: list[Path] | None = None  # stage 2's demo folders (None: the same as stage 1's)
     phases: int | None = None  # stage-2 samples per keyframe interval (None: the config's)
+    holdout_every: int = 0  # every n-th demo of each file held out (validation loss)
     vq: Path = Path("ckpt/vq-mini")
     fast: Path | None = None  # None: ckpt/fast-<suite>
     stage1_steps: int | None = None  # None: the named config's
@@ -147,7 +149,8 @@ class Budget:
         stride = (f" (initial states 0, {self.trial_stride}, {2 * self.trial_stride}, ...)"
                   if self.trial_stride > 1 else "")
         stage2 = (f" on {' + '.join(map(str, self.stage2_data))}" if self.stage2_data else "") \
-            + (f" ({self.phases} phases)" if self.phases else "")
+            + (f" ({self.phases} phases)" if self.phases else "") \
+            + (f", every {self.holdout_every}th demo held out" if self.holdout_every else "")
         return (f"config {self.config}, stage 1 {self.steps(1)} steps, stage 2 "
                 f"{self.steps(2)} steps{stage2}{inputs}{precision}, trials per task "
                 f"{self.trials}{stride} on {tasks}{limit}")
@@ -170,6 +173,8 @@ def add_budget_args(p: argparse.ArgumentParser, default_out: str = "runs/sweeps"
                    ", e.g. clean + DART demos after stage 1 on the DART ones")
     p.add_argument("--phases", type=int, help="stage-2 samples per keyframe interval "
                    "(default: the config's; 10 = a sample at every step)")
+    p.add_argument("--holdout-every", type=int, default=0, help="hold every n-th demo of each "
+                   "file out of training, for the validation loss (0: none)")
     p.add_argument("--vq", default="ckpt/vq-mini", help="VQ tokenizer directory")
     p.add_argument("--fast", help="FAST tokenizer directory (default ckpt/fast-<suite>)")
     p.add_argument("--stage1-steps", type=int, help="default: the config's steps")
@@ -197,7 +202,7 @@ def add_budget_args(p: argparse.ArgumentParser, default_out: str = "runs/sweeps"
 def budget_from_args(ns: argparse.Namespace) -> Budget:
     budget = Budget(suite=ns.suite, config=ns.config, data=ns.data and [Path(d) for d in ns.data],
                     stage2_data=ns.stage2_data and [Path(d) for d in ns.stage2_data],
-                    phases=ns.phases,
+                    phases=ns.phases, holdout_every=ns.holdout_every,
                     vq=Path(ns.vq), fast=ns.fast and Path(ns.fast),
                     stage1_steps=ns.stage1_steps, stage2_steps=ns.stage2_steps,
                     batch_size=ns.batch_size, save_every=ns.save_every, trials=ns.trials,
@@ -281,6 +286,8 @@ def train_stage(budget: Budget, cell: Cell, stage: int, out: Path, init: Path | 
         spec["precision"] = budget.precision
     if stage == 2 and budget.phases:
         spec["phases"] = budget.phases
+    if budget.holdout_every:
+        spec["holdout_every"] = budget.holdout_every
     _claim(out, spec)
     done = trained_step(out)
     if done == steps:
@@ -295,6 +302,7 @@ def train_stage(budget: Budget, cell: Cell, stage: int, out: Path, init: Path | 
                            mode=cell.mode, seed=cell.seed, data_fraction=cell.fraction,
                            init=init, steps=steps, batch_size=budget.batch_size,
                            save_every=budget.save_every, eval_every=eval_every,
+                           holdout_every=budget.holdout_every,
                            threads=budget.threads, wrist=budget.wrist,
                            proprio=budget.proprio and stage == 2, precision=budget.precision,
                            overrides={"phases": budget.phases}
