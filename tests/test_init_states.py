@@ -57,3 +57,16 @@ def test_suite_digest_sees_a_moved_fixture(spatial, monkeypatch, tmp_path):
         states, seed = f["states"], f["seed"]
     np.savez_compressed(copies[3], states=states, digest="0123456789abcdef", seed=seed)
     assert spatial.init_states_digest() != before
+
+
+def test_digest_records_fitted_scales(drawer_scene):
+    """States made for shrunk objects never pass for full-size ones' (and a scene with no
+    fitted object keeps the digest it had before fitting existed)."""
+    assert drawer_scene.scales == {}
+    before = task_digest(drawer_scene)
+    drawer_scene.scales = {"plate_1": 0.8}
+    try:
+        assert task_digest(drawer_scene) != before
+    finally:
+        drawer_scene.scales = {}
+    assert task_digest(drawer_scene) == before

@@ -4,8 +4,9 @@ and building envs from LIBERO-dialect BDDL files."""
 import gymnasium as gym
 import numpy as np
 import pytest
+from test_bddl import LIBERO_DIR
 
-from flowvla_bench.envs.suites import bddl_file_suite, get_suite
+from flowvla_bench.envs.suites import NOOP_ACTION, bddl_file_suite, get_suite
 from flowvla_bench.experts.scripted import ScriptedExpert
 from flowvla_bench.sim.bddl import load_bddl
 from flowvla_bench.sim.init_states import load_init_states
@@ -236,3 +237,101 @@ def test_a_layout_that_cannot_place_an_object_is_a_rejected_try_that_names_it(tm
     assert f"no valid state 0 in {MAX_TRIES} tries (rejected: {MAX_TRIES}x" in str(err.value)
     assert "no free spot for plate_1 (On main_table_plate_init_region) clear of " \
         "['akita_black_bowl_1']" in str(err.value)
+
+
+# ------------------------------------------------------------------ LIBERO's own 40 suite files
+def _fit(path) -> dict[str, float]:
+    """The scales ``BDDLScene`` would fit the file's objects with (no simulation built)."""
+    from flowvla_bench.sim.bddl import canonical_table
+    from flowvla_bench.sim.fit import fit_scales
+    from flowvla_bench.sim.objects import object_info
+
+    task = canonical_table(load_bddl(path))
+    cats = {n: c for n, c in {**task.fixtures, **task.objects}.items() if c != "table"}
+    models = {n: object_info(c).build(n) for n, c in cats.items()}
+    return fit_scales(task, models, {n for n, c in cats.items() if object_info(c).fixture})
+
+
+def test_our_suites_need_no_fit():
+    """Fitting only shrinks what a layout cannot hold: every task under tasks/ keeps its
+    full-size objects, hence its model and its init-state digest."""
+    from flowvla_bench.envs.suites import SUITES
+
+    fitted = {f.name: s for suite in SUITES.values() for f in suite.task_files
+              if (s := _fit(f))}
+    assert not fitted
+
+
+def test_scaled_objects_shrink_every_length_and_full_size_is_unchanged():
+    import xml.etree.ElementTree as ET
+
+    from flowvla_bench.sim.objects import object_info
+    from flowvla_bench.sim.objects.primitives import scaled
+
+    info = object_info("plate")
+    small = scaled(info, 0.8)
+    assert small.build("plate_1").horizontal_radius == pytest.approx(0.8 * 0.09)
+    assert small.grasp_offset == pytest.approx(0.8 * info.grasp_offset)
+    assert small.grasp_height == pytest.approx(0.8 * info.grasp_height)
+    basket = scaled(object_info("basket"), 0.5).build("basket_1").get_obj()
+    site = next(s for s in basket.iter("site") if s.get("name").endswith("contain_region"))
+    full = next(s for s in object_info("basket").build("basket_1").get_obj().iter("site")
+                if s.get("name").endswith("contain_region"))
+    assert [float(v) for v in site.get("size").split()] == pytest.approx(
+        [0.5 * float(v) for v in full.get("size").split()])
+    xml = [ET.tostring(i.build("plate_1").get_obj()) for i in (info, scaled(info, 1.0))]
+    assert xml[0] == xml[1]
+    with pytest.raises(ValueError, match="fixtures"):
+        scaled(object_info("wooden_cabinet"), 0.9)
+
+
+def test_init_state_errors_print_a_fix_that_works(tmp_path):
+    spatial = get_suite("libero_spatial")
+    assert spatial.init_states_fix(3) == ("regenerate with: flowvla-bench init-states "
+                                          "--suite libero_spatial --tasks 3")
+    path = tmp_path / "task.bddl"
+    path.write_text(LIBERO_STYLE.format(extra="cookies"))
+    loose = bddl_file_suite(path, init_states=2)
+    assert f"rm {loose.init_states_file(0)}" in loose.init_states_fix(0)
+    scene = BDDLScene(load_bddl(spatial.task_files[3]))
+    try:
+        with pytest.raises(FileNotFoundError, match="--suite libero_spatial --tasks 3"):
+            load_init_states(tmp_path / "missing.npz", scene, spatial.init_states_fix(3))
+    finally:
+        scene.close()
+
+
+LIBERO_SUITE_NAMES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
+LIBERO_FILES = [pytest.param(f, id=f"{s}/{f.stem[:40]}") for s in LIBERO_SUITE_NAMES
+                for f in sorted((LIBERO_DIR / s).glob("*.bddl"))] or [
+    pytest.param(None, marks=pytest.mark.skip(reason="LIBERO bddl files not downloaded"))]
+
+
+@pytest.mark.skipif(not LIBERO_DIR.is_dir(), reason="LIBERO bddl files not downloaded")
+def test_libero_layouts_fit_our_objects_where_they_are_too_large():
+    """LIBERO's plate is about 15 cm across, ours 18: between LIBERO's bowl and ramekin
+    regions, and beside its cabinet, ours is shrunk; its grocery scenes keep full size."""
+    spatial = _fit(LIBERO_DIR / "libero_spatial" / (
+        "pick_up_the_black_bowl_between_the_plate_and_the_ramekin_and_place_it_on_the_plate"
+        ".bddl"))
+    assert 0.7 <= spatial["plate_1"] < 0.85
+    goal = _fit(LIBERO_DIR / "libero_goal" / "put_the_bowl_on_the_plate.bddl")
+    assert set(goal) == {"plate_1"}
+    assert not _fit(LIBERO_DIR / "libero_object" /
+                    "pick_up_the_ketchup_and_place_it_in_the_basket.bddl")
+
+
+@pytest.mark.slow  # 40 files, each built, its 2 states generated and checked at rest
+@pytest.mark.parametrize("path", LIBERO_FILES)
+def test_every_libero_suite_file_builds_rests_and_steps(path, tmp_path, monkeypatch):
+    monkeypatch.setenv("FLOWVLA_CACHE", str(tmp_path))
+    env = gym.make("FlowVLA/FromBDDL-v0", bddl_file=str(path), init_states=2,
+                   obs_mode="proprio")
+    try:
+        for state in range(2):
+            obs, _ = env.reset(options={"init_state": state})
+            for _ in range(3):
+                obs, _, _, _, info = env.step(NOOP_ACTION)
+            assert "failure_reason" not in info and env.observation_space.contains(obs)
+    finally:
+        env.close()

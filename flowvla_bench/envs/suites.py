@@ -93,6 +93,12 @@ class Suite:
             return cache_dir() / "init_states" / name
         return self.task_files[index].with_suffix(".init.npz")
 
+    def init_states_fix(self, index: int) -> str:
+        """How to remake a task's states, as a command that works when pasted."""
+        if self.files:  # a cache: remade on the next gym.make once the file is gone
+            return f"remove it (rm {self.init_states_file(index)}) and make the env again"
+        return f"regenerate with: flowvla-bench init-states --suite {self.name} --tasks {index}"
+
     def init_states_digest(self) -> str | None:
         """A hash of every task's stored initial states and of the task and layout each was
         made for (the file's ``digest``: a fixture's pose is in the model, not in the state

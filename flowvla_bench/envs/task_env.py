@@ -130,22 +130,23 @@ class TaskSuiteEnv(gym.Env):
             base = BDDLScene(task)  # the fixed states belong to the scene without distractors
             try:
                 self._base_states[index] = load_init_states(
-                    self.suite.init_states_file(index), base)
+                    self.suite.init_states_file(index), base, self.suite.init_states_fix(index))
             finally:
                 base.close()
         self.scene = BDDLScene(task if distractors is None
                                else with_distractors(task, distractors))
         if distractors is None:
             self._base_states[index] = load_init_states(self.suite.init_states_file(index),
-                                                        self.scene)
+                                                        self.scene,
+                                                        self.suite.init_states_fix(index))
         self.init_states = self._base_states[index]
         self.looks = variants.SceneLooks(self.scene)
         self._distractors = distractors
         if len(self.init_states) != self.suite.init_states_per_task:
             raise ValueError(f"{self.suite.init_states_file(index)} holds {len(self.init_states)} "
                              f"states, suite {self.suite.name} expects "
-                             f"{self.suite.init_states_per_task}; regenerate with: flowvla-bench "
-                             f"init-states --suite {self.suite.name}")
+                             f"{self.suite.init_states_per_task}; "
+                             f"{self.suite.init_states_fix(index)}")
         self.metrics = EpisodeMetrics(self.scene, self.suite.success_at_final_step,
                                       self.suite.contact_exempt)
         self.task_index = index
@@ -158,10 +159,10 @@ class TaskSuiteEnv(gym.Env):
             return False
         scene = BDDLScene(task)
         try:
-            load_init_states(path, scene)
+            load_init_states(path, scene, fix="remaking it")
             return True
         except ValueError as exc:
-            logger.warning("%s; remaking it", exc)
+            logger.warning("%s", exc)
             return False
         finally:
             scene.close()

@@ -27,14 +27,23 @@ HOLD = np.array([0, 0, 0, 0, 0, 0, -1.0])  # keep the arm still, gripper open
 
 
 def task_digest(scene: BDDLScene) -> str:
-    """Ties stored states to the task text and to the compiled model's physical layout."""
+    """Ties stored states to the task text, to the compiled model's physical layout and to
+    the scales that fitted objects to it (only where some object was fitted, so a layout
+    that needs none keeps the digest it always had)."""
     m = scene.mj_model
     h = hashlib.sha256(scene.task.text.encode())
     for array in (m.body_pos, m.body_quat, m.body_mass, m.geom_size, m.geom_pos, m.geom_quat,
                   m.jnt_range, m.geom_friction):
         h.update(np.ascontiguousarray(array).round(9).tobytes())
     h.update(f"{m.nq},{m.nv},{m.opt.enableflags}".encode())
+    if scene.scales:
+        h.update(f"scales {sorted(scene.scales.items())}".encode())
     return h.hexdigest()[:16]
+
+
+def _owner_name(scene: BDDLScene, geom: int) -> str:
+    owner = int(scene.geom_owner[geom])
+    return scene.names[owner] if owner >= 0 else ("the table" if owner == -1 else "the robot")
 
 
 def _stable(scene: BDDLScene, check_init_facts: bool = True) -> str | None:
@@ -44,13 +53,14 @@ def _stable(scene: BDDLScene, check_init_facts: bool = True) -> str | None:
     before = {n: scene.body_pos(n) for n in movable}
     for _ in range(CHECK_STEPS):
         scene.step(HOLD)
-    drift = max(np.linalg.norm(scene.body_pos(n) - before[n]) for n in movable)
+    drift, name = max((np.linalg.norm(scene.body_pos(n) - before[n]), n) for n in movable)
     if drift > MAX_DRIFT:
-        return f"objects still moving ({drift * 1000:.1f} mm)"
+        return f"objects still moving ({name}: {drift * 1000:.1f} mm)"
     d = scene.mj_data
-    depth = -min((d.contact.dist[:d.ncon].min() if d.ncon else 0.0), 0.0)
-    if depth > MAX_PENETRATION:
-        return f"interpenetration {depth * 1000:.1f} mm"
+    if d.ncon and (depth := -d.contact.dist[:d.ncon].min()) > MAX_PENETRATION:
+        k = int(np.argmin(d.contact.dist[:d.ncon]))
+        pair = sorted(_owner_name(scene, int(g)) for g in (d.contact.geom1[k], d.contact.geom2[k]))
+        return f"interpenetration {depth * 1000:.1f} mm ({' and '.join(pair)})"
     for fact in scene.task.init if check_init_facts else ():
         if fact.args[0] in scene.entities and not scene.entities[fact.args[0]].info.fixture:
             if not holds(scene, fact):
@@ -97,10 +107,11 @@ def save_init_states(path: Path, states: np.ndarray, scene: BDDLScene, seed: int
     os.replace(tmp, path)
 
 
-def load_init_states(path: Path, scene: BDDLScene) -> np.ndarray:
-    """Load a task's states; a missing or stale file says how to regenerate it."""
+def load_init_states(path: Path, scene: BDDLScene, fix: str | None = None) -> np.ndarray:
+    """Load a task's states; a missing or stale file says how to regenerate it: ``fix``
+    (``Suite.init_states_fix``), else the command for the suite folder the file lies in."""
     path = Path(path)
-    hint = "regenerate with: flowvla-bench init-states --suite <suite>"
+    hint = fix or f"regenerate with: flowvla-bench init-states --suite {path.parent.name}"
     if not path.exists():
         raise FileNotFoundError(f"no initial states at {path}; {hint}")
     with np.load(path, allow_pickle=False) as f:

@@ -20,8 +20,10 @@ from robosuite.utils.mjcf_utils import array_to_string
 from robosuite.utils.placement_samplers import UniformRandomSampler
 
 from flowvla_bench.sim.bddl import TABLE, TaskSpec, canonical_table
+from flowvla_bench.sim.fit import fit_scales, fixture_pose
 from flowvla_bench.sim.lean_control import LeanArmControl
 from flowvla_bench.sim.objects import ObjectInfo, object_info
+from flowvla_bench.sim.objects.primitives import scaled
 
 TABLE_SIZE = (1.0, 1.2, 0.05)
 TABLE_TOP = np.array((0.0, 0.0, 0.8))
@@ -99,6 +101,14 @@ class BDDLScene(ManipulationEnv):
             for name, cat in {**self.task.fixtures, **self.task.objects}.items()
             if cat != "table"
         }
+        # objects too large for the file's layout (LIBERO's own files), shrunk to fit; none
+        # in the suites under tasks/, whose models stay as they were
+        self.scales = fit_scales(self.task, {n: e.model for n, e in self.entities.items()},
+                                 {n for n, e in self.entities.items() if e.info.fixture})
+        for name, scale in self.scales.items():
+            ent = self.entities[name]
+            info = scaled(ent.info, scale)
+            self.entities[name] = Entity(name, ent.category, info, info.build(name))
         super().__init__(
             robots="Panda",
             controller_configs=load_composite_controller_config(robot="Panda"),
@@ -138,9 +148,8 @@ class BDDLScene(ManipulationEnv):
         if region is None or region.target != TABLE or not region.ranges:
             raise ValueError(f"{self.task.path}: fixture {ent.name} must be placed On a table "
                              f"region with :ranges, got {region_name!r}")
-        x0, y0, x1, y1 = region.ranges[0]
-        yaw = float(np.mean(region.yaw_rotation[0])) if region.yaw_rotation else 0.0
-        pos = TABLE_TOP + np.array([(x0 + x1) / 2, (y0 + y1) / 2, -ent.model.bottom_offset[2]])
+        (x, y), yaw = fixture_pose(region)
+        pos = TABLE_TOP + np.array([x, y, -ent.model.bottom_offset[2]])
         root = ent.model.get_obj()
         root.set("pos", array_to_string(pos))
         root.set("quat", array_to_string(_yaw_quat(yaw)))

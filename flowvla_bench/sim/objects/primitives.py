@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from contextvars import ContextVar
+from dataclasses import dataclass, field, replace
 from importlib import resources
 
 import numpy as np
@@ -31,6 +32,39 @@ class ObjectInfo:
     joints: dict[str, str] = field(default_factory=dict)  # region -> joint that opens it
     handles: dict[str, str] = field(default_factory=dict)  # drawer joint -> its handle site
     doors: tuple[str, ...] = ()  # hinged door joints, closed by pushing the door
+
+
+# The uniform scale ``scaled`` builds at: set only while its builder runs, so every family's
+# builders take no scale argument and a full-size build is exactly what it always was.
+_SCALE: ContextVar[float] = ContextVar("object_scale", default=1.0)
+
+
+def scaled(info: ObjectInfo, scale: float) -> ObjectInfo:
+    """``info`` whose object is ``scale`` times its size about its centre (every geom, site
+    and grasp dimension; its density, not its mass, stays): a stand-in fitted to a task's
+    layout (``sim/fit.py``). Fixtures (MJCF files) are not scalable."""
+    if info.fixture:
+        raise ValueError("fixtures are MJCF files and cannot be scaled")
+
+    def build(name: str) -> MujocoObject:
+        token = _SCALE.set(scale)
+        try:
+            return info.build(name)
+        finally:
+            _SCALE.reset(token)
+    return replace(info, build=build, grasp_offset=info.grasp_offset * scale,
+                   grasp_height=info.grasp_height * scale)
+
+
+def _scale_site(site: dict, scale: float) -> dict:
+    """A site's pos and size (numbers or robosuite's "x y z" strings) times ``scale``."""
+    out = dict(site)
+    for key in ("pos", "size"):
+        if key in site:
+            values = np.asarray(site[key].split() if isinstance(site[key], str) else site[key],
+                                dtype=float) * scale
+            out[key] = " ".join(f"{v:.6g}" for v in values)
+    return out
 
 
 def ring(n: int, r_in: float, r_out: float, half_h: float, z: float, rgba,
@@ -67,7 +101,12 @@ def composite(name: str, half_size, geoms: list[dict], density: float = 400.0,
                round: bool = True, sites: list[dict] | None = None) -> CompositeObject:
     """A free-jointed rigid object from a list of geom dicts (positions relative to centre);
     ``sites`` are named sites (regions), and a geom dict with ``visual=True`` does not
-    collide."""
+    collide. Inside ``scaled``'s builder every length is scaled."""
+    if (scale := _SCALE.get()) != 1.0:
+        half_size = tuple(np.asarray(half_size, dtype=float) * scale)
+        geoms = [dict(g, size=tuple(np.asarray(g["size"], dtype=float) * scale),
+                      pos=tuple(np.asarray(g["pos"], dtype=float) * scale)) for g in geoms]
+        sites = None if sites is None else [_scale_site(s, scale) for s in sites]
     obj = RoundCompositeObject(
         name=name,
         total_size=half_size,
