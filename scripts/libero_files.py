@@ -8,7 +8,7 @@ table per suite is printed. LIBERO's files: ``pip download --no-deps --no-binary
 libero==0.1.1`` and unpack it; its ``libero/libero/bddl_files`` is ``--root``.
 
     python scripts/libero_files.py --root /tmp/libero_dl/libero-0.1.1/libero/libero/bddl_files \
-        --out docs/runs/libero_files/build.jsonl
+        --states 50 --out docs/runs/libero_files/build.jsonl
 """
 
 from __future__ import annotations
