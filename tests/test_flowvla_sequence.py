@@ -110,3 +110,12 @@ def test_vocabulary_round_trips_through_json(vocab, tmp_path):
     again = Vocabulary.load(tmp_path / "vocab.json")
     assert again.size == vocab.size == len(SPECIALS) + 5 + 4 + 5 + 8
     assert again.encode_text("pick the bowl", 8) == vocab.encode_text("pick the bowl", 8)
+
+
+def test_text_tokenizer_ignores_how_often_an_instruction_repeats():
+    # Stage 2 reading a task from two demo folders (e.g. clean + extra DART demos) must
+    # number words as its stage-1 checkpoint did, which read it from one.
+    once = ["put the bowl on the plate", "open the top drawer and put the bowl inside",
+            "turn on the stove"]
+    twice = once + [once[1], once[1]]
+    assert fit_text_tokenizer(twice).get_vocab() == fit_text_tokenizer(once).get_vocab()

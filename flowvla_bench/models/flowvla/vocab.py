@@ -26,11 +26,15 @@ UNK = "[UNK]"
 
 
 def fit_text_tokenizer(instructions: list[str]) -> Tokenizer:
-    """A word-level tokenizer over every word of ``instructions`` (plus ``[UNK]``)."""
+    """A word-level tokenizer over every word of ``instructions`` (plus ``[UNK]``).
+
+    Repeats are dropped first (the first of each kept, in order): word ids follow word
+    counts, so a task given as two demo files would otherwise renumber the words."""
     tok = Tokenizer(WordLevel(unk_token=UNK))
     tok.normalizer = normalizers.Lowercase()
     tok.pre_tokenizer = pre_tokenizers.Whitespace()
-    tok.train_from_iterator(instructions, WordLevelTrainer(special_tokens=[UNK], min_frequency=1))
+    tok.train_from_iterator(list(dict.fromkeys(instructions)),
+                            WordLevelTrainer(special_tokens=[UNK], min_frequency=1))
     return tok
 
 
