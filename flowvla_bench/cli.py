@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import logging
 import os
 import sys
 from collections.abc import Callable
+
+from flowvla_bench.commands.options import ArgumentParser
 
 # Each family adds its subcommands with ``add_commands(subparsers)``, in this order.
 COMMAND_MODULES: tuple[str, ...] = tuple(
@@ -55,9 +56,8 @@ def exit_on_bad_input(run: Callable[[], None]) -> None:
         raise SystemExit(1) from exc
 
 
-def main(argv: list[str] | None = None) -> None:
-    logging.basicConfig(level=os.environ.get("FLOWVLA_LOG", "WARNING"))
-    parser = argparse.ArgumentParser(prog="flowvla-bench", description=__doc__)
+def build_parser() -> ArgumentParser:
+    parser = ArgumentParser(prog="flowvla-bench", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("init-states", help="generate the fixed initial states of a suite")
@@ -68,9 +68,18 @@ def main(argv: list[str] | None = None) -> None:
 
     for module in COMMAND_MODULES:
         importlib.import_module(module).add_commands(sub)
+    return parser
 
-    args = parser.parse_args(argv)
-    exit_on_bad_input(lambda: args.func(args))
+
+def main(argv: list[str] | None = None) -> None:
+    logging.basicConfig(level=os.environ.get("FLOWVLA_LOG", "WARNING"))
+    parser = build_parser()
+
+    def run() -> None:  # a config's own checks run as the flags are parsed
+        args = parser.parse_args(argv)
+        args.func(args)
+
+    exit_on_bad_input(run)
 
 
 if __name__ == "__main__":
