@@ -4,16 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
-from flowvla_bench.models.baselines.config import (
-    CONDITIONING,
-    KINDS,
-    LANGUAGES,
-    SIZES,
-    BaselineConfig,
-)
+from flowvla_bench.commands.options import given
+from flowvla_bench.models.baselines.config import CONDITIONING, LANGUAGES, BaselineConfig
 
 
 def parse_overrides(pairs: list[str]) -> dict[str, object]:
@@ -42,29 +37,34 @@ def parse_overrides(pairs: list[str]) -> dict[str, object]:
     return out
 
 
+@dataclass
+class BaselineOverrides:
+    """BaselineConfig fields that ``train-baseline`` overrides (None: the named config's)."""
+
+    lr: float | None = None
+    # minilm-centred (frozen all-MiniLM-L6-v2, centred on the training instructions;
+    # default), minilm (as it is) or learned (a table)
+    language: str | None = field(default=None, metadata={"choices": LANGUAGES})
+    # film (default: FiLM on every ResNet stage) or concat (head only)
+    conditioning: str | None = field(default=None, metadata={"choices": CONDITIONING})
+    inference_steps: int | None = None  # diffusion: DDIM steps (default 10)
+
+
 def cmd_train_baseline(args) -> None:
-    from flowvla_bench.models.baselines.train import BaselineTrainArgs, train
+    from flowvla_bench.models.baselines.train import train
     from flowvla_bench.models.trainer import read_log
 
+    targs = args.train
     out = Path(args.out) if args.out else (
-        Path("runs/baselines") / args.agent / args.suite / args.config / f"seed{args.seed}")
-    overrides = {k: v for k, v in (("lr", args.lr), ("language", args.language),
-                                   ("conditioning", args.conditioning),
-                                   ("inference_steps", args.inference_steps))
-                 if v is not None}
+        Path("runs/baselines") / targs.agent / args.suite / targs.config / f"seed{targs.seed}")
+    overrides = given(args.overrides)
     if args.wrist:
         overrides["wrist"] = True
     if args.no_proprio:
         overrides["proprio"] = False
     overrides.update(parse_overrides(args.set or []))
     data = [Path(d) for d in args.data or [f"data/{args.suite}"]]
-    targs = BaselineTrainArgs(agent=args.agent, data=data,
-                              out=out, config=args.config, seed=args.seed,
-                              data_fraction=args.data_fraction, steps=args.steps,
-                              batch_size=args.batch_size, save_every=args.save_every,
-                              holdout_every=args.holdout_every, val_every=args.val_every,
-                              keep_every=args.keep_every,
-                              threads=args.threads, overrides=overrides)
+    targs = replace(targs, data=data, out=out, overrides=overrides)
     last = train(targs)
     rows = [r for r in read_log(out) if r["kind"] == "train"]
     tail = rows[-min(10, len(rows)):]
@@ -93,38 +93,18 @@ def cmd_train_ppo_state(args) -> None:
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train-baseline", help="train a BC or Diffusion Policy baseline")
-    p.add_argument("--agent", required=True, choices=KINDS)
+    p.add_config("flowvla_bench.models.baselines.train:BaselineTrainArgs", "train")
+    p.add_config(BaselineOverrides, "overrides")
     p.add_argument("--suite", required=True)
-    p.add_argument("--config", default="mini", choices=tuple(SIZES["bc"]))
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--data-fraction", type=float, default=1.0,
-                   help="the first ceil(F * n) demos of every task")
     p.add_argument("--out", help="run folder (default runs/baselines/<agent>/<suite>/"
                                  "<config>/seed<S>); rerun the same command to resume")
     p.add_argument("--data", nargs="+", help="HDF5 folders, several for joint training "
                    "(default data/<suite>)")
-    p.add_argument("--steps", type=int, help="default: the config's")
-    p.add_argument("--batch-size", type=int)
-    p.add_argument("--lr", type=float)
-    p.add_argument("--language", choices=LANGUAGES,
-                   help="minilm-centred (frozen all-MiniLM-L6-v2, centred on the training "
-                        "instructions; default), minilm (as it is) or learned (a table)")
-    p.add_argument("--conditioning", choices=CONDITIONING,
-                   help="film (default: FiLM on every ResNet stage) or concat (head only)")
-    p.add_argument("--inference-steps", type=int, help="diffusion: DDIM steps (default 10)")
     p.add_argument("--wrist", action="store_true", help="add the eye-in-hand view")
     p.add_argument("--no-proprio", action="store_true", help="images and language only")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="any other config field, e.g. --set epochs=30 --set ema_decay=0 "
                         "(repeatable; docs/baselines.md lists them)")
-    p.add_argument("--save-every", type=int, default=200)
-    p.add_argument("--holdout-every", type=int, default=0,
-                   help="hold out every n-th demo of each task for a validation loss (0: none)")
-    p.add_argument("--val-every", type=int, default=100)
-    p.add_argument("--keep-every", type=int, default=0,
-                   help="also keep the checkpoint of every N-th step as <out>/step_<N>")
-    p.add_argument("--threads", type=int, default=None,
-                   help="torch CPU threads (on a busy 2-core box 1 is much faster than 2)")
     p.set_defaults(func=cmd_train_baseline)
 
     p = sub.add_parser("train-ppo-state",

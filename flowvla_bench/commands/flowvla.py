@@ -6,11 +6,13 @@ import argparse
 import json
 import os
 import sys
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from flowvla_bench.models.flowvla.config import AGENT_OF_MODE, MODES, SIZES
+from flowvla_bench.commands.options import given
+from flowvla_bench.models.flowvla.config import AGENT_OF_MODE
 from flowvla_bench.models.proprio import PROPRIO_REPS
 
 
@@ -21,7 +23,7 @@ def _success_hook(args):
     from flowvla_bench.harness.runner import RunConfig, run
 
     def hook(ckpt: Path, step: int) -> dict:
-        spec = load_spec(AGENT_OF_MODE[args.mode], checkpoint=str(ckpt))
+        spec = load_spec(AGENT_OF_MODE[args.train.mode], checkpoint=str(ckpt))
         n = len(get_suite(args.suite).task_files)
         records = run(RunConfig(spec=spec, suite=args.suite, tasks=list(range(n)),
                                 trials=args.eval_trials, workers=args.eval_workers,
@@ -33,36 +35,43 @@ def _success_hook(args):
     return hook
 
 
+@dataclass
+class FlowVLAOverrides:
+    """FlowVLAConfig fields that ``train`` overrides (None: the named config's)."""
+
+    lr: float | None = None
+    frame_loss_weight: float | None = None  # lambda (default 1.0)
+    # stage 1: keyframes per sample
+    keyframes_per_sample: int | None = field(default=None, metadata={"alias": ["keyframes"]})
+    history: int | None = None  # stage 2: (v, a) pairs per sample
+    # stage 2: keyframe grids per demo (10: a sample at every step; needs demos collected with
+    # --all-frames; default 1)
+    phases: int | None = None
+    # with --proprio: the eef orientation as rot6d (default) or axis_angle
+    proprio_rep: str | None = field(default=None, metadata={"choices": PROPRIO_REPS})
+
+
 def cmd_train(args) -> None:
-    from flowvla_bench.models.flowvla.train import TrainArgs, train
+    from flowvla_bench.models.flowvla.train import train
     from flowvla_bench.models.trainer import read_log
 
-    run_dir = Path("runs/flowvla") / args.suite / args.mode
-    out = Path(args.out) if args.out else run_dir / f"stage{args.stage}"
+    run_dir = Path("runs/flowvla") / args.suite / args.train.mode
+    out = Path(args.out) if args.out else run_dir / f"stage{args.train.stage}"
     init = args.init
-    if args.stage == 2 and init is None and not args.from_scratch:
+    if args.train.stage == 2 and init is None and not args.from_scratch:
         init = run_dir / "stage1" / "last"
         if not init.exists():
             raise ValueError(f"stage 2 starts from a stage-1 checkpoint: {init} does not exist"
                              "; give --init DIR, or --from-scratch for a random init")
-    overrides = {k: v for k, v in (("frame_loss_weight", args.frame_loss_weight),
-                                   ("keyframes_per_sample", args.keyframes),
-                                   ("history", args.history), ("lr", args.lr),
-                                   ("phases", args.phases), ("proprio_rep", args.proprio_rep))
-                 if v is not None}
-    targs = TrainArgs(stage=args.stage, data=[Path(d) for d in args.data or [f"data/{args.suite}"]],
-                      vq=Path(args.vq), fast=Path(args.fast or f"ckpt/fast-{args.suite}"),
-                      out=out, config=args.config, mode=args.mode, seed=args.seed,
-                      data_fraction=args.data_fraction, init=Path(init) if init else None,
-                      steps=args.steps, batch_size=args.batch_size, save_every=args.save_every,
-                      eval_every=args.eval_every, holdout_every=args.holdout_every,
-                      val_every=args.val_every, wrist=args.wrist, proprio=args.proprio,
-                      threads=args.threads, precision=args.precision, overrides=overrides)
+    targs = replace(args.train, data=[Path(d) for d in args.data or [f"data/{args.suite}"]],
+                    vq=Path(args.vq), fast=Path(args.fast or f"ckpt/fast-{args.suite}"),
+                    out=out, init=Path(init) if init else None,
+                    overrides=given(args.overrides))
     for name in ("vq", "fast"):
         if not getattr(targs, name).exists():
             raise ValueError(f"--{name} {getattr(targs, name)} does not exist (train it with "
                              f"flowvla-bench {'train-vq' if name == 'vq' else 'fit-fast'})")
-    hook = _success_hook(args) if args.eval_every and args.stage == 2 else None
+    hook = _success_hook(args) if targs.eval_every and targs.stage == 2 else None
     last = train(targs, hook)
     rows = [r for r in read_log(out) if r["kind"] == "train"]
     tail = rows[-min(10, len(rows)):]
@@ -186,14 +195,9 @@ def cmd_eval_world_model(args) -> None:
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train FlowVLA: --stage 1 (world model) or 2 (policy)")
-    p.add_argument("--stage", type=int, required=True, choices=(1, 2))
-    p.add_argument("--mode", default="full", choices=MODES,
-                   help="stage-1 sequence: full (Visual CoT), no_cot, no_flow_loss, grouped")
+    p.add_config("flowvla_bench.models.flowvla.train:TrainArgs", "train")
+    p.add_config(FlowVLAOverrides, "overrides")
     p.add_argument("--suite", required=True)
-    p.add_argument("--config", default="mini", choices=tuple(SIZES))
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--data-fraction", type=float, default=1.0,
-                   help="the first ceil(F * n) demos of every task")
     p.add_argument("--out", help="run folder (default runs/flowvla/<suite>/<mode>/stage<N>)")
     p.add_argument("--data", nargs="+", help="HDF5 folders, several for joint training "
                    "(default data/<suite>)")
@@ -202,32 +206,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--init", help="stage 2: the stage-1 checkpoint (default: the same mode's "
                                   "runs/flowvla/<suite>/<mode>/stage1/last)")
     p.add_argument("--from-scratch", action="store_true", help="stage 2 without stage 1")
-    p.add_argument("--steps", type=int, help="default: the config's")
-    p.add_argument("--batch-size", type=int)
-    p.add_argument("--lr", type=float)
-    p.add_argument("--frame-loss-weight", type=float, help="lambda (default 1.0)")
-    p.add_argument("--keyframes", type=int, help="stage 1: keyframes per sample")
-    p.add_argument("--history", type=int, help="stage 2: (v, a) pairs per sample")
-    p.add_argument("--phases", type=int,
-                   help="stage 2: keyframe grids per demo (10: a sample at every step; needs "
-                        "demos collected with --all-frames; default 1)")
-    p.add_argument("--wrist", action="store_true", help="add the eye-in-hand view")
-    p.add_argument("--proprio", action="store_true", help="add binned proprio tokens")
-    p.add_argument("--proprio-rep", choices=PROPRIO_REPS,
-                   help="with --proprio: the eef orientation as rot6d (default) or axis_angle")
-    p.add_argument("--save-every", type=int, default=200)
-    p.add_argument("--eval-every", type=int, default=0,
-                   help="save step_N checkpoints every N steps (stage 2: and evaluate them)")
-    p.add_argument("--holdout-every", type=int, default=0,
-                   help="hold out every n-th demo of each task for a validation loss (0: none)")
-    p.add_argument("--val-every", type=int, default=100, help="validation loss every N steps")
     p.add_argument("--eval-trials", type=int, default=2, help="trials per task per eval")
-    p.add_argument("--eval-workers", type=int, default=1)
-    p.add_argument("--threads", type=int, default=None,
-                   help="torch CPU threads (on a busy 2-core box 1 is much faster than 2)")
-    p.add_argument("--precision", choices=["fp32", "bf16"], default="fp32",
-                   help="bf16: autocast matmuls to bfloat16 (weights, optimiser and loss "
-                   "stay fp32)")
+    p.add_argument("--eval-workers", type=int, default=1, help="worker processes per eval")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("imagine", help="world-model rollout of a stage-1 checkpoint next to "

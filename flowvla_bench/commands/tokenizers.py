@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import json
 import sys
+from dataclasses import dataclass, replace
 from pathlib import Path
+
+from flowvla_bench.commands.options import given
 
 
 def _provenance_line() -> str:
@@ -22,20 +25,23 @@ def _threads(n: int | None) -> None:
         torch.set_num_threads(n)
 
 
+@dataclass
+class VQOverrides:
+    """VQConfig fields that ``train-vq`` overrides (None: the named config's)."""
+
+    codebook_size: int | None = None
+    downsample: int | None = None
+    image_size: int | None = None
+
+
 def cmd_train_vq(args) -> None:
     from flowvla_bench.data.layout import demo_files
     from flowvla_bench.models.vq import get_config
-    from flowvla_bench.models.vq_train import TrainConfig, load_images, train_vq
+    from flowvla_bench.models.vq_train import load_images, train_vq
 
     _threads(args.threads)
-    config = get_config(args.config)
-    for key in ("codebook_size", "downsample", "image_size"):
-        if getattr(args, key) is not None:
-            setattr(config, key, getattr(args, key))
-    config.__post_init__()
-    cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr,
-                      eval_every=args.eval_every, seed=args.seed,
-                      flow_fraction=args.flow_fraction, holdout_every=args.holdout_every)
+    config = replace(get_config(args.config), **given(args.overrides))
+    cfg = args.train
     files = demo_files(args.data)
     train = load_images(files, config.image_size, "train", cfg.holdout_every)
     held = load_images(files, config.image_size, "eval", cfg.holdout_every)
@@ -145,20 +151,11 @@ def cmd_fit_fast(args) -> None:
 
 def add_commands(sub) -> None:
     p = sub.add_parser("train-vq", help="train the VQ tokenizer shared by frames and flow maps")
+    p.add_config("flowvla_bench.models.vq_train:TrainConfig", "train")
+    p.add_config(VQOverrides, "overrides")
     p.add_argument("--data", nargs="+", required=True, help="dataset files or folders")
     p.add_argument("--config", default="mini", help="tiny, mini or base")
     p.add_argument("--out", required=True, help="checkpoint directory (resumed if present)")
-    p.add_argument("--steps", type=int, default=600)
-    p.add_argument("--batch-size", type=int, default=16)
-    p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--eval-every", type=int, default=100)
-    p.add_argument("--flow-fraction", type=float, default=0.5)
-    p.add_argument("--holdout-every", type=int, default=5,
-                   help="every n-th demo of each file is held out")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--codebook-size", type=int, help="override the config's")
-    p.add_argument("--downsample", type=int, help="override the config's")
-    p.add_argument("--image-size", type=int, help="override the config's")
     p.add_argument("--threads", type=int, help="torch CPU threads")
     p.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
     p.add_argument("--stop-after", type=int,

@@ -100,6 +100,8 @@ def load_images(files: list[Path], size: int, split: str, holdout_every: int = 5
 
 @dataclass
 class TrainConfig:
+    """The VQ tokenizer's training schedule: ``flowvla-bench train-vq``'s flags."""
+
     steps: int = 600
     batch_size: int = 16
     lr: float = 1e-3
@@ -108,7 +110,7 @@ class TrainConfig:
     flow_fraction: float = 0.5  # share of each batch that is flow maps
     eval_every: int = 100
     seed: int = 0
-    holdout_every: int = 5
+    holdout_every: int = 5  # every n-th demo of each file is held out
 
 
 def lr_at(step: int, cfg: TrainConfig) -> float:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +30,7 @@ from flowvla_bench.models.baselines.checkpoint import (
     parameter_count,
     save_checkpoint,
 )
-from flowvla_bench.models.baselines.config import BaselineConfig
+from flowvla_bench.models.baselines.config import KINDS, SIZES, BaselineConfig
 from flowvla_bench.models.baselines.networks import BaselineNet, build_network
 from flowvla_bench.models.trainer import (
     TrainingJob,
@@ -54,20 +54,25 @@ ARCHITECTURE = ("kind", "image_size", "wrist", "proprio", "proprio_rep", "width"
 
 @dataclass
 class BaselineTrainArgs:
-    agent: str  # "bc" or "diffusion"
-    data: Path | list[Path]  # HDF5 demos: files, or suite folders (several: joint)
-    out: Path
-    config: str = "mini"
+    """One baseline training run. Its fields are ``flowvla-bench train-baseline``'s flags; the
+    files it reads and writes (``cmd: False``) are the command's, which places them by suite."""
+
+    agent: str = field(metadata={"choices": KINDS})
+    # HDF5 demos: files, or suite folders (several: joint)
+    data: Path | list[Path] = field(metadata={"cmd": False})
+    out: Path = field(metadata={"cmd": False})
+    config: str = field(default="mini", metadata={"choices": tuple(SIZES["bc"])})
     seed: int = 0
-    data_fraction: float = 1.0
-    steps: int | None = None
-    batch_size: int | None = None
+    data_fraction: float = 1.0  # the first ceil(F * n) demos of every task
+    steps: int | None = None  # default: the config's
+    batch_size: int | None = None  # default: the config's
     save_every: int = 200
-    holdout_every: int = 0
-    val_every: int = 100
-    keep_every: int = 0  # > 0: also keep <out>/step_<N> every N steps (learning curves)
-    threads: int | None = None
-    overrides: dict[str, Any] | None = None  # any other BaselineConfig field
+    holdout_every: int = 0  # hold out every n-th demo of each task for a validation loss (0: none)
+    val_every: int = 100  # validation loss every N steps
+    keep_every: int = 0  # also keep the checkpoint of every N-th step as <out>/step_<N>
+    threads: int | None = None  # torch CPU threads (on a busy 2-core box 1 is much faster than 2)
+    # any other BaselineConfig field
+    overrides: dict[str, Any] | None = field(default=None, metadata={"cmd": False})
 
 
 def make_config(args: BaselineTrainArgs) -> BaselineConfig:

@@ -9,16 +9,16 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import torch
 from accelerate.utils import set_seed
 
 from flowvla_bench.data.layout import dataset_suites, demo_files, render_settings
 from flowvla_bench.models.flowvla import dataset as D
-from flowvla_bench.models.flowvla.config import STAGES, FlowVLAConfig
+from flowvla_bench.models.flowvla.config import MODES, SIZES, STAGES, FlowVLAConfig
 from flowvla_bench.models.flowvla.model import (
     CheckpointError,
     build_model,
@@ -51,27 +51,36 @@ def cpu_runs_bf16_natively(cpuinfo: Path = Path("/proc/cpuinfo")) -> bool:
 
 @dataclass
 class TrainArgs:
-    stage: int
-    data: Path | list[Path]  # HDF5 demos (with flow): files, or suite folders (several: joint)
-    vq: Path  # VQTokenizer directory
-    fast: Path  # FASTTokenizer directory (stage 1 needs its vocab size for the layout)
-    out: Path
-    config: str = "tiny"
-    mode: str = "full"
+    """One training stage. Its fields are ``flowvla-bench train``'s flags; the files it reads
+    and writes (``cmd: False``) are the command's, which places them by suite."""
+
+    stage: Literal[1, 2]  # 1: the world model, 2: the policy
+    # HDF5 demos (with flow): files, or suite folders (several: joint)
+    data: Path | list[Path] = field(metadata={"cmd": False})
+    vq: Path = field(metadata={"cmd": False})  # VQTokenizer directory
+    # FASTTokenizer directory (stage 1 needs its vocab size for the layout)
+    fast: Path = field(metadata={"cmd": False})
+    out: Path = field(metadata={"cmd": False})
+    config: str = field(default="mini", metadata={"choices": tuple(SIZES)})
+    # stage-1 sequence: full (Visual CoT), no_cot, no_flow_loss, grouped
+    mode: str = field(default="full", metadata={"choices": MODES})
     seed: int = 0
-    data_fraction: float = 1.0
-    init: Path | None = None  # stage 2: the stage-1 checkpoint (None: random init)
-    steps: int | None = None  # None: the named config's
-    batch_size: int | None = None
+    data_fraction: float = 1.0  # the first ceil(F * n) demos of every task
+    # stage 2: the stage-1 checkpoint (None: random init)
+    init: Path | None = field(default=None, metadata={"cmd": False})
+    steps: int | None = None  # default: the config's
+    batch_size: int | None = None  # default: the config's
     save_every: int = 200
-    eval_every: int = 0
-    holdout_every: int = 0  # every n-th demo of each file is held out for validation loss
-    val_every: int = 100  # validation loss every N steps (with holdout_every)
-    wrist: bool = False
-    proprio: bool = False
-    threads: int | None = None  # torch CPU threads (None: torch's default)
-    precision: str = "fp32"  # "bf16": autocast matmuls to bfloat16 (fp32 weights and loss)
-    overrides: dict[str, Any] | None = None  # any other FlowVLAConfig field
+    eval_every: int = 0  # save step_N checkpoints every N steps (stage 2: and evaluate them)
+    holdout_every: int = 0  # hold out every n-th demo of each task for a validation loss (0: none)
+    val_every: int = 100  # validation loss every N steps
+    wrist: bool = False  # add the eye-in-hand view
+    proprio: bool = False  # add binned proprio tokens
+    threads: int | None = None  # torch CPU threads (on a busy 2-core box 1 is much faster than 2)
+    # bf16: autocast matmuls to bfloat16 (weights, optimiser and loss stay fp32)
+    precision: str = field(default="fp32", metadata={"choices": tuple(PRECISIONS)})
+    # any other FlowVLAConfig field
+    overrides: dict[str, Any] | None = field(default=None, metadata={"cmd": False})
 
 
 def _config(args: TrainArgs) -> FlowVLAConfig:
