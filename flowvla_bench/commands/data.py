@@ -3,30 +3,22 @@
 from __future__ import annotations
 
 import json
-import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 
-def _tasks(args) -> tuple[int, ...] | None:
-    from flowvla_bench.envs.suites import get_suite
-
-    return None if args.tasks is None else tuple(get_suite(args.suite).task_list(args.tasks))
-
-
 def cmd_collect(args) -> None:
-    from flowvla_bench.data.collect import CollectConfig, collect
+    from flowvla_bench.data.collect import collect
+    from flowvla_bench.envs.suites import get_suite
     from flowvla_bench.provenance import provenance
 
-    config = CollectConfig(suite=args.suite, demos_per_task=args.demos_per_task,
-                           first_state=args.first_state, out=args.out,
-                           workers=args.workers, keyframe_every=args.keyframe_every,
-                           all_frames=args.all_frames, camera_size=args.camera_size,
-                           tasks=_tasks(args), action_noise=args.action_noise,
-                           expert_version=args.expert_version)
+    config = args.config
+    if args.tasks is not None:
+        config = replace(config, tasks=tuple(get_suite(config.suite).task_list(args.tasks)))
     summaries = collect(config)
     prov = provenance()
-    print(f"\n{config.suite}: demos in {Path(args.out) / config.suite} "
+    print(f"\n{config.suite}: demos in {Path(config.out) / config.suite} "
           f"(flowvla-bench {prov['version']}, git {prov['git_sha']})")
     for s in summaries:
         rejected = ", ".join(f"{j} ({r})" for j, r in sorted(s["rejected"].items()))
@@ -92,27 +84,8 @@ def cmd_export_lerobot(args) -> None:
 
 def add_commands(sub) -> None:
     p = sub.add_parser("collect", help="collect expert demonstrations into LIBERO-layout HDF5")
-    p.add_argument("--suite", required=True)
-    p.add_argument("--demos-per-task", type=int, default=50,
-                   help="init states tried per task; beyond the fixed ones, extra seeded states")
-    p.add_argument("--first-state", type=int, default=0,
-                   help="first init-state index; 50 leaves out the 50 fixed states the "
-                        "evaluation protocol uses")
-    p.add_argument("--out", default="data")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    p.add_argument("--keyframe-every", type=int, default=10,
-                   help="store images every k steps (k = action chunk length)")
-    p.add_argument("--all-frames", action="store_true", help="store images at every step")
-    p.add_argument("--camera-size", type=int, default=128)
+    p.add_config("flowvla_bench.data.collect:CollectConfig", "config")
     p.add_argument("--tasks", help="comma-separated task indices or names (default: all)")
-    p.add_argument("--action-noise", type=float, default=0.0,
-                   help="DART: std of correlated noise added to the executed motion (the "
-                        "demo keeps the expert's action); 0 = clean demos")
-    p.add_argument("--expert-version", type=int, default=2,
-                   help="2: a close ends when the fingers are still and the lift ramps up; "
-                        "3: 2, with a pick's turn to its grasp yaw put off until the hand is "
-                        "over the object; 4: 2, pushing where the instruction says push; 1: "
-                        "the fixed 10-step close of datasets made before")
     p.set_defaults(func=cmd_collect)
 
     p = sub.add_parser("flow", help="add optical flow and flow maps to datasets, or compare")

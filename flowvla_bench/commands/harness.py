@@ -8,20 +8,22 @@ import glob
 import os
 import shlex
 import sys
+from dataclasses import replace
 from pathlib import Path
 
-from flowvla_bench.envs.protocols import PROTOCOLS, protocols_variants
+from flowvla_bench.envs.protocols import protocols_variants
+from flowvla_bench.harness.runner import RunConfig
 
 
-def _variants(args, suite) -> list[str | None]:
+def _variants(args) -> list[str | None]:
     """``--variant`` as given, or a protocol's variants (``envs/protocols.py``); None is the
     default scene."""
-    if args.variant and args.protocol:
+    if args.variant and args.config.protocol:
         raise ValueError("give --variant or --protocol, not both")
     if args.variant:
         return list(args.variant)
-    if args.protocol:
-        return protocols_variants([args.protocol])
+    if args.config.protocol:
+        return protocols_variants([args.config.protocol])
     return [None]
 
 
@@ -30,28 +32,40 @@ def command_line() -> str:
 
 
 def cmd_run(args) -> None:
-    from flowvla_bench.envs.suites import INIT_STATES_PER_TASK, get_suite
+    from flowvla_bench.envs.suites import get_suite
     from flowvla_bench.harness.agent import load_spec
-    from flowvla_bench.harness.runner import RunConfig, run, trial_states
-    from flowvla_bench.harness.tables import success_table, to_markdown
+
+    suite = get_suite(args.config.suite)
+    spec = load_spec(args.agent, checkpoint=args.checkpoint, train_seed=args.train_seed)
+    evaluate(replace(args.config, spec=with_settings(spec, args.set), suite=suite.name,
+                     tasks=suite.task_list(args.tasks), variants=_variants(args)))
+
+
+def cmd_expert(args) -> None:
+    """``expert``: ``run --agent scripted``, over every fixed initial state by default."""
+    from flowvla_bench.envs.suites import get_suite
+    from flowvla_bench.harness.agent import load_spec
 
     suite = get_suite(args.suite)
-    spec = load_spec(args.agent, checkpoint=args.checkpoint, train_seed=args.train_seed)
-    spec = with_settings(spec, args.set)
-    per_task = getattr(suite, "init_states_per_task", INIT_STATES_PER_TASK)
-    trials = per_task if args.trials is None else args.trials
-    trial_states(trials, args.trial_stride, per_task, suite.name)
-    if args.workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {args.workers}")
-    if args.max_steps is not None and args.max_steps < 1:
-        raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
-    cfg = RunConfig(spec=spec, suite=suite.name, tasks=suite.task_list(args.tasks),
-                    trials=trials, trial_stride=args.trial_stride,
-                    variants=_variants(args, suite), protocol=args.protocol,
-                    workers=args.workers,
-                    video_every=args.video_every, out=Path(args.out), seed=args.seed,
-                    max_steps=args.max_steps, command=args.command or command_line(),
-                    backend=args.backend, ray_address=args.ray_address)
+    trials = suite.init_states_per_task if args.trials is None else args.trials
+    evaluate(RunConfig(spec=load_spec("scripted"), suite=suite.name,
+                       tasks=suite.task_list(args.tasks), trials=trials, workers=args.workers,
+                       out=Path(args.out)))
+
+
+def evaluate(cfg: RunConfig) -> None:
+    """Checks the counts of ``cfg``, runs it, and prints its success tables."""
+    from flowvla_bench.envs.suites import get_suite
+    from flowvla_bench.harness.runner import run, trial_states
+    from flowvla_bench.harness.tables import success_table, to_markdown
+
+    trial_states(cfg.trials, cfg.trial_stride, get_suite(cfg.suite).init_states_per_task,
+                 cfg.suite)
+    if cfg.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {cfg.workers}")
+    if cfg.max_steps is not None and cfg.max_steps < 1:
+        raise ValueError(f"--max-steps must be >= 1, got {cfg.max_steps}")
+    cfg = replace(cfg, command=cfg.command or command_line())
     records = run(cfg)
     print(f"\n{len(records)} episodes in {cfg.out_file}\n")
     for by in (["agent", "suite"], ["agent", "suite", "task"]):
@@ -179,37 +193,15 @@ def cmd_compare(args) -> None:
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="evaluate an agent on a suite (parallel, resumable)")
+    p.add_config(RunConfig, "config")
     p.add_argument("--agent", required=True, help="agent name (agents/<name>.toml) or a spec path")
-    p.add_argument("--suite", required=True)
     p.add_argument("--tasks", help="comma-separated task indices or names (default: all)")
-    p.add_argument("--trials", type=int, default=50,
-                   help="trials per task; trial i uses fixed initial state i (max 50)")
-    p.add_argument("--trial-stride", type=int, default=1,
-                   help="trial i uses fixed initial state i * stride instead, e.g. 8 trials "
-                        "with stride 3 spread over a Simpler-style task's 24 grid episodes")
     p.add_argument("--variant", action="append",
                    help="a domain-shift variant, e.g. lighting=darker (repeatable)")
-    p.add_argument("--protocol", choices=list(PROTOCOLS),
-                   help="visual_matching: the default scene; variant_aggregation: every "
-                        "level of SimplerEnv's factors; robustness: the default scene and "
-                        "every level of robot_init, layout, language and sensor_noise")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (or Ray actors)")
-    p.add_argument("--backend", choices=("process", "ray"), default="process",
-                   help="process: a local process pool; ray: Ray actors (local Ray unless "
-                        "--ray-address)")
-    p.add_argument("--ray-address", help="a Ray cluster to connect to (e.g. 'auto')")
-    p.add_argument("--video-every", type=int, default=0, metavar="K",
-                   help="save an MP4 of every K-th episode (0: none)")
-    p.add_argument("--out", default="results",
-                   help="a folder (records go to <agent>_<suite>.jsonl) or a .jsonl file")
-    p.add_argument("--seed", type=int, default=0, help="episode seed = seed + trial")
-    p.add_argument("--max-steps", type=int,
-                   help="override the suite's step limit (tests only; recorded)")
     p.add_argument("--checkpoint", help="override the spec's checkpoint")
     p.add_argument("--train-seed", type=int, help="override the spec's training seed")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override one of the spec's [settings], e.g. --set port=8000 (repeatable)")
-    p.add_argument("--command", help=argparse.SUPPRESS)  # recorded instead of argv (sweeps)
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("expert", help="the scripted experts over a suite's fixed initial "
@@ -221,9 +213,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     p.add_argument("--out", default="results",
                    help="a folder (records go to scripted_<suite>.jsonl) or a .jsonl file")
-    p.set_defaults(func=cmd_run, agent="scripted", checkpoint=None, train_seed=None, set=None,
-                   trial_stride=1, variant=None, protocol=None, backend="process",
-                   ray_address=None, video_every=0, seed=0, max_steps=None, command=None)
+    p.set_defaults(func=cmd_expert)
 
     p = sub.add_parser("serve", help="serve an agent over openpi's websocket policy protocol "
                                      "(clients: --agent remote, openpi_client)")

@@ -26,7 +26,7 @@ import tempfile
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -58,25 +58,34 @@ PARTS = ".parts"
 
 @dataclass(frozen=True)
 class CollectConfig:
+    """One collection run: ``flowvla-bench collect``'s flags."""
+
     suite: str
+    # init states tried per task; beyond the fixed ones, extra seeded states
     demos_per_task: int = 50
-    first_state: int = 0  # e.g. 50: train on extra seeded states, none of the eval's 0..49
+    # first init-state index; 50 leaves out the 50 fixed states the evaluation protocol uses
+    first_state: int = 0
     out: str = "data"
     workers: int = os.cpu_count() or 1
-    keyframe_every: int = 10
-    all_frames: bool = False
+    keyframe_every: int = 10  # store images every k steps (k = action chunk length)
+    all_frames: bool = False  # store images at every step
     camera_size: int = 128
-    robot_mesh: str = "hull"
-    tessellation: str = "coarse"
-    tasks: tuple[int, ...] | None = None
+    robot_mesh: str = "hull"  # hull, lowpoly or full (sim/rendering.py)
+    tessellation: str = "coarse"  # coarse or full (sim/rendering.py)
+    # task indices (None: all); the command line gives them as --tasks 0,3 or names
+    tasks: tuple[int, ...] | None = field(default=None, metadata={"cmd": False})
     # Render both cameras at every step while stepping, instead of re-rendering from states
     # (the slow baseline of benchmarks/collect_throughput.py; implies all frames).
     live_render: bool = False
     # DART-style noise injection (Laskey et al. 2017): the arm executes the expert's action
     # plus temporally correlated Gaussian noise of this std on dx, dy, dz, while the
     # demo records the expert's own action, so the data shows how to recover from drift.
+    # 0 = clean demos.
     action_noise: float = 0.0
-    expert_version: int = EXPERT_VERSION  # 1: the expert of datasets made before v2
+    # 2: a close ends when the fingers are still and the lift ramps up; 3: 2, with a pick's
+    # turn to its grasp yaw put off until the hand is over the object; 4: 2, pushing where the
+    # instruction says push; 1: the fixed 10-step close of datasets made before
+    expert_version: int = EXPERT_VERSION
 
     def __post_init__(self):
         if self.demos_per_task < 1:

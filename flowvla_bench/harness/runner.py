@@ -23,6 +23,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from flowvla_bench.envs.protocols import PROTOCOLS
 from flowvla_bench.harness.agent import AgentSpec, IncompatibleAgent, checkpoint_provenance
 from flowvla_bench.harness.episode import EpisodeJob, Outcome
 from flowvla_bench.harness.results import (
@@ -38,23 +39,36 @@ MAX_ATTEMPTS = 2  # a dead worker's episode is retried once
 
 @dataclass
 class RunConfig:
-    spec: AgentSpec
+    """One evaluation run: ``flowvla-bench run``'s flags. The agent's spec, the task list and
+    the variants (``cmd: False``) the command builds from ``--agent``, ``--tasks`` and
+    ``--variant``."""
+
+    spec: AgentSpec = field(metadata={"cmd": False})
     suite: str
-    tasks: list[int]
-    trials: int
-    variants: list[str | None] = field(default_factory=lambda: [None])
-    protocol: str | None = None  # the protocol that chose ``variants`` (recorded)
-    trial_stride: int = 1  # trial i uses initial state i * stride (and is numbered so)
-    workers: int = 1
-    video_every: int = 0  # 0: no videos
+    tasks: list[int] = field(metadata={"cmd": False})
+    trials: int = 50  # trials per task; trial i uses fixed initial state i (max 50)
+    variants: list[str | None] = field(default_factory=lambda: [None], metadata={"cmd": False})
+    # the protocol that chose ``variants`` (recorded): visual_matching: the default scene;
+    # variant_aggregation: every level of SimplerEnv's factors; robustness: the default scene
+    # and every level of robot_init, layout, language and sensor_noise
+    protocol: str | None = field(default=None, metadata={"choices": list(PROTOCOLS)})
+    # trial i uses fixed initial state i * stride instead (and is numbered so), e.g. 8 trials
+    # with stride 3 spread over a Simpler-style task's 24 grid episodes
+    trial_stride: int = 1
+    workers: int = 1  # worker processes (or Ray actors)
+    video_every: int = 0  # save an MP4 of every K-th episode (0: none)
+    # a folder (records go to <agent>_<suite>.jsonl) or a .jsonl file
     out: Path = Path("results")
     seed: int = 0  # episode seed = seed + trial
-    max_steps: int | None = None  # None: the suite's limit
-    command: str = ""
-    backend: str = "process"  # or "ray"
-    ray_address: str | None = None  # None: a local Ray (or the one already initialised)
-    extra: dict[str, Any] = field(default_factory=dict)  # more fields for every record
-    # (e.g. a sweep's data hash and training step); they never override the standard ones
+    max_steps: int | None = None  # override the suite's step limit (tests only; recorded)
+    command: str = ""  # the command line each record keeps (sweeps set theirs; "": this one)
+    # process: a local process pool; ray: Ray actors (local Ray unless --ray-address)
+    backend: str = field(default="process", metadata={"choices": ("process", "ray")})
+    # a Ray cluster to connect to (e.g. 'auto'; None: a local Ray, or the one already initialised)
+    ray_address: str | None = None
+    # more fields for every record (e.g. a sweep's data hash and training step); they never
+    # override the standard ones
+    extra: dict[str, Any] = field(default_factory=dict, metadata={"cmd": False})
 
     @property
     def out_file(self) -> Path:
