@@ -434,5 +434,5 @@ def test_help_lists_every_option_with_its_default(name, capsys):
     for action in subcommand(name)._actions:
         for flag in action.option_strings:
             assert flag in text, f"{name} --help leaves out {flag}"
-        if action.default not in (None, argparse.SUPPRESS):
+        if action.default not in (None, "", argparse.SUPPRESS):
             assert f"(default: {action.default})" in text, f"{name} --help: {action.dest}"

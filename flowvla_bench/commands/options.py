@@ -25,8 +25,8 @@ from simple_parsing.wrappers import DataclassWrapper
 
 
 class HelpFormatter(SimpleHelpFormatter):
-    """simple-parsing's help (each option's type and default), without "(default: None)",
-    and with a plain flag's value named as argparse names it (``--suite SUITE``)."""
+    """simple-parsing's help (each option's type and default), without a default of None or
+    "", and with a plain flag's value named as argparse names it (``--suite SUITE``)."""
 
     def _get_default_metavar_for_optional(self, action: argparse.Action) -> str:
         if action.type is None:
@@ -39,7 +39,7 @@ class HelpFormatter(SimpleHelpFormatter):
         return super()._get_default_metavar_for_positional(action)
 
     def _get_help_string(self, action: argparse.Action) -> str | None:
-        if action.default is None:
+        if action.default in (None, ""):
             return action.help
         return super()._get_help_string(action)
 

@@ -58,18 +58,18 @@ PARTS = ".parts"
 
 @dataclass(frozen=True)
 class CollectConfig:
-    """One collection run: ``flowvla-bench collect``'s flags."""
+    """One collection run (``flowvla-bench collect``)."""
 
     suite: str
     # init states tried per task; beyond the fixed ones, extra seeded states
     demos_per_task: int = 50
     # first init-state index; 50 leaves out the 50 fixed states the evaluation protocol uses
     first_state: int = 0
-    out: str = "data"
-    workers: int = os.cpu_count() or 1
+    out: str = "data"  # the demos go to <out>/<suite>
+    workers: int = os.cpu_count() or 1  # worker processes
     keyframe_every: int = 10  # store images every k steps (k = action chunk length)
     all_frames: bool = False  # store images at every step
-    camera_size: int = 128
+    camera_size: int = 128  # image height and width in pixels
     robot_mesh: str = "hull"  # hull, lowpoly or full (sim/rendering.py)
     tessellation: str = "coarse"  # coarse or full (sim/rendering.py)
     # task indices (None: all); the command line gives them as --tasks 0,3 or names

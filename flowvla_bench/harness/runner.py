@@ -39,9 +39,8 @@ MAX_ATTEMPTS = 2  # a dead worker's episode is retried once
 
 @dataclass
 class RunConfig:
-    """One evaluation run: ``flowvla-bench run``'s flags. The agent's spec, the task list and
-    the variants (``cmd: False``) the command builds from ``--agent``, ``--tasks`` and
-    ``--variant``."""
+    """One evaluation run (``flowvla-bench run``, which builds the agent's spec, the task list
+    and the variants from --agent, --tasks and --variant)."""
 
     spec: AgentSpec = field(metadata={"cmd": False})
     suite: str
@@ -61,7 +60,7 @@ class RunConfig:
     out: Path = Path("results")
     seed: int = 0  # episode seed = seed + trial
     max_steps: int | None = None  # override the suite's step limit (tests only; recorded)
-    command: str = ""  # the command line each record keeps (sweeps set theirs; "": this one)
+    command: str = ""  # the command line each record keeps (default: this one; sweeps set theirs)
     # process: a local process pool; ray: Ray actors (local Ray unless --ray-address)
     backend: str = field(default="process", metadata={"choices": ("process", "ray")})
     # a Ray cluster to connect to (e.g. 'auto'; None: a local Ray, or the one already initialised)

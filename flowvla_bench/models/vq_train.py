@@ -100,7 +100,7 @@ def load_images(files: list[Path], size: int, split: str, holdout_every: int = 5
 
 @dataclass
 class TrainConfig:
-    """The VQ tokenizer's training schedule: ``flowvla-bench train-vq``'s flags."""
+    """The VQ tokenizer's training schedule (``flowvla-bench train-vq``)."""
 
     steps: int = 600
     batch_size: int = 16

@@ -54,13 +54,14 @@ ARCHITECTURE = ("kind", "image_size", "wrist", "proprio", "proprio_rep", "width"
 
 @dataclass
 class BaselineTrainArgs:
-    """One baseline training run. Its fields are ``flowvla-bench train-baseline``'s flags; the
-    files it reads and writes (``cmd: False``) are the command's, which places them by suite."""
+    """One baseline training run (``flowvla-bench train-baseline``, which places the files it
+    reads and writes by --suite)."""
 
     agent: str = field(metadata={"choices": KINDS})
     # HDF5 demos: files, or suite folders (several: joint)
     data: Path | list[Path] = field(metadata={"cmd": False})
     out: Path = field(metadata={"cmd": False})
+    # a named size (models/baselines/config.py)
     config: str = field(default="mini", metadata={"choices": tuple(SIZES["bc"])})
     seed: int = 0
     data_fraction: float = 1.0  # the first ceil(F * n) demos of every task

@@ -51,8 +51,8 @@ def cpu_runs_bf16_natively(cpuinfo: Path = Path("/proc/cpuinfo")) -> bool:
 
 @dataclass
 class TrainArgs:
-    """One training stage. Its fields are ``flowvla-bench train``'s flags; the files it reads
-    and writes (``cmd: False``) are the command's, which places them by suite."""
+    """One training stage (``flowvla-bench train``, which places the files it reads and
+    writes by --suite)."""
 
     stage: Literal[1, 2]  # 1: the world model, 2: the policy
     # HDF5 demos (with flow): files, or suite folders (several: joint)
@@ -61,6 +61,7 @@ class TrainArgs:
     # FASTTokenizer directory (stage 1 needs its vocab size for the layout)
     fast: Path = field(metadata={"cmd": False})
     out: Path = field(metadata={"cmd": False})
+    # a named size (models/flowvla/config.py)
     config: str = field(default="mini", metadata={"choices": tuple(SIZES)})
     # stage-1 sequence: full (Visual CoT), no_cot, no_flow_loss, grouped
     mode: str = field(default="full", metadata={"choices": MODES})
