@@ -28,7 +28,7 @@ from flowvla_bench.models.baselines.config import BaselineConfig
 from flowvla_bench.models.baselines.encoders import ResNet18, SpatialSoftmax
 from flowvla_bench.models.baselines.policy import BaselinePolicy
 from flowvla_bench.models.proprio import proprio_features
-from flowvla_bench.models.trainer import read_log
+from flowvla_bench.models.trainer import read_log, spread_indices
 
 INSTRUCTIONS = ["push the red square right", "push the blue square down"]
 K, STRIDE, SIZE = 5, 10, 32
@@ -179,6 +179,16 @@ def test_learned_language_refuses_an_unseen_instruction(suite, tmp_path):
     assert policy.act(obs).shape == (10, 7)
     with pytest.raises(ValueError, match="was not in the training data"):
         policy.reset("open the drawer", {})
+
+
+def test_held_out_loss_reads_samples_from_every_file_not_the_first_ones():
+    # samples are stored file by file (one task each): the first 256 of 4000 are one task's
+    idx = spread_indices(4000, 256)
+    assert len(idx) == len(set(idx.tolist())) == 256
+    assert idx[0] == 0 and idx[-1] == 3999
+    assert len({int(i) // 400 for i in idx}) == 10  # every one of 10 files of 400 samples
+    assert spread_indices(5, 256).tolist() == [0, 1, 2, 3, 4]
+    assert spread_indices(0, 256).tolist() == []
 
 
 def test_rot6d_proprio_is_continuous_where_the_axis_angle_wraps():

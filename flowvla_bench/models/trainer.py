@@ -79,6 +79,12 @@ def step_generator(seed: int, step: int) -> torch.Generator:
     return torch.Generator().manual_seed(seed * 1_000_003 + step)
 
 
+def spread_indices(n: int, limit: int) -> np.ndarray:
+    """Up to ``limit`` indices spread evenly over ``range(n)``. Samples are stored file by
+    file, so the first ``limit`` would measure one task's held-out loss, not the suite's."""
+    return np.linspace(0, n - 1, min(n, limit)).round().astype(int)
+
+
 def optimizer_and_schedule(model: torch.nn.Module, cfg, no_decay: tuple[str, ...] = ()):
     """AdamW (weight decay on matrices only, never on the ``no_decay`` parameters) with
     linear warm-up and cosine decay to ``lr * min_lr_ratio``; ``cfg`` has those fields."""

@@ -18,7 +18,6 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from accelerate.utils import set_seed
 
@@ -35,6 +34,7 @@ from flowvla_bench.models.baselines.networks import BaselineNet, build_network
 from flowvla_bench.models.trainer import (
     TrainingJob,
     fit,
+    spread_indices,
     step_generator,
     torch_threads,
 )
@@ -85,15 +85,16 @@ def make_config(args: BaselineTrainArgs) -> BaselineConfig:
 @torch.no_grad()
 def evaluation_loss(net: BaselineNet, samples: D.Samples, norms: tuple[D.Normaliser, ...],
                     seed: int = 0, batch_size: int = 64, limit: int = 256) -> float:
-    """Mean loss over (up to ``limit`` of) ``samples`` with fixed noise and no augmentation:
-    comparable across steps (the held-out loss, and the tests' before/after)."""
+    """Mean loss over (up to ``limit`` of) ``samples``, spread over all of them, with fixed
+    noise and no augmentation: comparable across steps (the held-out loss, and the tests'
+    before/after)."""
     was_training = net.training
     net.eval()
     device = next(net.parameters()).device
     total, count = 0.0, 0
-    n = min(len(samples), limit)
-    for i, start in enumerate(range(0, n, batch_size)):
-        idx = np.arange(start, min(start + batch_size, n))
+    chosen = spread_indices(len(samples), limit)
+    for i, start in enumerate(range(0, len(chosen), batch_size)):
+        idx = chosen[start:start + batch_size]
         batch = {k: v.to(device) for k, v in samples.batch(idx, *norms).items()}
         total += float(net(batch, step_generator(seed, i))) * len(idx)
         count += len(idx)

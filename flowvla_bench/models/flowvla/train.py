@@ -28,7 +28,7 @@ from flowvla_bench.models.flowvla.model import (
     sequence_loss,
 )
 from flowvla_bench.models.flowvla.vocab import Vocabulary, fit_text_tokenizer
-from flowvla_bench.models.trainer import TrainingJob, fit, torch_threads
+from flowvla_bench.models.trainer import TrainingJob, fit, spread_indices, torch_threads
 from flowvla_bench.provenance import checkpoint_hash, provenance
 
 logger = logging.getLogger(__name__)
@@ -192,13 +192,15 @@ def _train(args: TrainArgs, eval_hook: Callable[[Path, int], dict] | None) -> Pa
 @torch.no_grad()
 def validation_loss(model, samples, cfg: FlowVLAConfig, vocab: Vocabulary,
                     device) -> dict[str, float]:
-    """Mean loss per token kind over (up to 256 of) the held-out samples."""
+    """Mean loss per token kind over (up to 256 of) the held-out samples, spread over all
+    of them (``spread_indices``)."""
     model.eval()
     totals: dict[str, list[float]] = {}
     weighted, count = 0.0, 0
-    for i in range(0, min(len(samples), 256), cfg.batch_size):
+    chosen = [samples[i] for i in spread_indices(len(samples), 256)]
+    for i in range(0, len(chosen), cfg.batch_size):
         batch = {k: v.to(device) for k, v in
-                 D.collate(samples[i:i + cfg.batch_size], vocab.pad).items()}
+                 D.collate(chosen[i:i + cfg.batch_size], vocab.pad).items()}
         logits = model(input_ids=batch["ids"], attention_mask=batch["attention_mask"]).logits
         loss, per_kind = sequence_loss(logits, batch["ids"], batch["weights"], batch["kinds"])
         n = int((batch["weights"][:, 1:] > 0).sum())
