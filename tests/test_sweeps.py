@@ -174,6 +174,16 @@ def test_stage_2_can_train_on_other_demos_with_its_own_phases(synthetic, tmp_pat
         train_cell(phased, cell, tmp_path / "sweep2")
 
 
+def test_stage_2_history_reaches_its_config_spec_and_folder(synthetic, tmp_path):  # noqa: F811
+    from flowvla_bench.experiments.sweeps import train_cell
+
+    longer = budget(synthetic, history=2)  # tiny's own history is 1
+    stage2 = train_cell(longer, Cell("full", 0), tmp_path / "sweep")
+    assert stage2.name.endswith("-h2") and ", history 2" in longer.statement()
+    assert json.loads((stage2 / "spec.json").read_text())["history"] == 2
+    assert json.loads((stage2 / "last" / "config.json").read_text())["history"] == 2
+
+
 def sweep_command(synthetic, out, *extra):  # noqa: F811
     data, vq, fast = synthetic
     return [sys.executable, str(REPO / "scripts" / "ablation_sweep.py"), "--suite", SUITE,

@@ -19,12 +19,13 @@ Layout under ``--out`` (stage 1 is shared by both sweeps when they share ``--out
 ``<suites>`` is the suites of the training demos, joined by ``+``)::
 
     train/<suites>/<config>/<mode>/frac<F>/seed<S>/stage1-<steps>[-wrist][-bf16]/
-    train/<suites>/<config>/<mode>/frac<F>/seed<S>/stage2-<steps>[-every<N>][-wrist][-proprio][-bf16]/
+    train/<suites>/<config>/<mode>/frac<F>/seed<S>/stage2-<steps>[-every<N>][-h<H>][-wrist][-proprio][-bf16]/
 
 ``--stage2-data`` trains stage 2 on other demo folders than stage 1 (e.g. clean + DART demos
 after a world model on the DART ones), ``--phases`` sets its samples per keyframe interval,
-and ``--holdout-every`` holds demos out (as ``train --holdout-every``); each is in the
-``spec.json`` it applies to, so a folder trained otherwise is refused.
+``--history`` its (v, a) pairs per sample, and ``--holdout-every`` holds demos out (as
+``train --holdout-every``); each is in the ``spec.json`` it applies to, so a folder trained
+otherwise is refused.
     ablations/<suite>/results/*.jsonl, ablations.md, episodes.csv
     convergence/<suite>/results/*.jsonl, convergence.csv, convergence.png, convergence.md
 """
@@ -58,6 +59,7 @@ class Budget:
     data: Path | list[Path] | None = None  # demo folder(s) trained on (None: data/<suite>)
     stage2_data: list[Path] | None = None  # stage 2's demo folders (None: the same as stage 1's)
     phases: int | None = None  # stage-2 samples per keyframe interval (None: the config's)
+    history: int | None = None  # stage-2 (v, a) pairs per sample (None: the config's)
     holdout_every: int = 0  # every n-th demo of each file held out (validation loss)
     vq: Path = Path("ckpt/vq-mini")
     fast: Path | None = None  # None: ckpt/fast-<suite>
@@ -150,10 +152,16 @@ class Budget:
                   if self.trial_stride > 1 else "")
         stage2 = (f" on {' + '.join(map(str, self.stage2_data))}" if self.stage2_data else "") \
             + (f" ({self.phases} phases)" if self.phases else "") \
+            + (f", history {self.history}" if self.history else "") \
             + (f", every {self.holdout_every}th demo held out" if self.holdout_every else "")
         return (f"config {self.config}, stage 1 {self.steps(1)} steps, stage 2 "
                 f"{self.steps(2)} steps{stage2}{inputs}{precision}, trials per task "
                 f"{self.trials}{stride} on {tasks}{limit}")
+
+    @property
+    def stage2_overrides(self) -> dict[str, int]:
+        """The stage-2 config fields the budget sets (only those given)."""
+        return {k: v for k, v in (("phases", self.phases), ("history", self.history)) if v}
 
     @property
     def inputs(self) -> list[str]:
@@ -173,6 +181,8 @@ def add_budget_args(p: argparse.ArgumentParser, default_out: str = "runs/sweeps"
                    ", e.g. clean + DART demos after stage 1 on the DART ones")
     p.add_argument("--phases", type=int, help="stage-2 samples per keyframe interval "
                    "(default: the config's; 10 = a sample at every step)")
+    p.add_argument("--history", type=int, help="stage-2 (v, a) pairs per sample (default: the "
+                   "config's)")
     p.add_argument("--holdout-every", type=int, default=0, help="hold every n-th demo of each "
                    "file out of training, for the validation loss (0: none)")
     p.add_argument("--vq", default="ckpt/vq-mini", help="VQ tokenizer directory")
@@ -202,7 +212,7 @@ def add_budget_args(p: argparse.ArgumentParser, default_out: str = "runs/sweeps"
 def budget_from_args(ns: argparse.Namespace) -> Budget:
     budget = Budget(suite=ns.suite, config=ns.config, data=ns.data and [Path(d) for d in ns.data],
                     stage2_data=ns.stage2_data and [Path(d) for d in ns.stage2_data],
-                    phases=ns.phases, holdout_every=ns.holdout_every,
+                    phases=ns.phases, history=ns.history, holdout_every=ns.holdout_every,
                     vq=Path(ns.vq), fast=ns.fast and Path(ns.fast),
                     stage1_steps=ns.stage1_steps, stage2_steps=ns.stage2_steps,
                     batch_size=ns.batch_size, save_every=ns.save_every, trials=ns.trials,
@@ -284,8 +294,8 @@ def train_stage(budget: Budget, cell: Cell, stage: int, out: Path, init: Path | 
     spec.update({name: True for name in inputs})
     if budget.precision != "fp32":
         spec["precision"] = budget.precision
-    if stage == 2 and budget.phases:
-        spec["phases"] = budget.phases
+    if stage == 2:
+        spec.update(budget.stage2_overrides)
     if budget.holdout_every:
         spec["holdout_every"] = budget.holdout_every
     _claim(out, spec)
@@ -305,8 +315,7 @@ def train_stage(budget: Budget, cell: Cell, stage: int, out: Path, init: Path | 
                            holdout_every=budget.holdout_every,
                            threads=budget.threads, wrist=budget.wrist,
                            proprio=budget.proprio and stage == 2, precision=budget.precision,
-                           overrides={"phases": budget.phases}
-                           if stage == 2 and budget.phases else None))
+                           overrides=(budget.stage2_overrides or None) if stage == 2 else None))
 
 
 def train_cell(budget: Budget, cell: Cell, root: Path, eval_every: int = 0) -> Path:
@@ -316,6 +325,7 @@ def train_cell(budget: Budget, cell: Cell, root: Path, eval_every: int = 0) -> P
     precision = f"-{budget.precision}" if budget.precision != "fp32" else ""
     stage1 = train_stage(budget, cell, 1, base / f"stage1-{budget.steps(1)}{wrist}{precision}")
     name = (f"stage2-{budget.steps(2)}" + (f"-every{eval_every}" if eval_every else "")
+            + (f"-h{budget.history}" if budget.history else "")
             + "".join(f"-{name}" for name in budget.inputs) + precision)
     train_stage(budget, cell, 2, base / name, init=stage1, eval_every=eval_every)
     return base / name
