@@ -181,7 +181,7 @@ def test_stage_2_history_reaches_its_config_spec_and_folder(synthetic, tmp_path)
     stage2 = train_cell(longer, Cell("full", 0), tmp_path / "sweep")
     assert stage2.name.endswith("-h2") and ", history 2" in longer.statement()
     assert json.loads((stage2 / "spec.json").read_text())["history"] == 2
-    assert json.loads((stage2 / "last" / "config.json").read_text())["history"] == 2
+    assert json.loads((stage2 / "last" / "config.json").read_text())["flowvla"]["history"] == 2
 
 
 def sweep_command(synthetic, out, *extra):  # noqa: F811
