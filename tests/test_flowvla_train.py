@@ -155,6 +155,24 @@ def test_stage2_from_stage1_lowers_the_action_loss_and_trains_actions_only(
     assert meta["vq_hash"] and meta["fast_hash"]
 
 
+def test_heldout_loss_script_reads_the_demos_the_checkpoint_held_out(
+        synthetic, stage1_ckpt, tmp_path):
+    import subprocess
+    import sys
+
+    ckpt, _ = stage1_ckpt
+    last = train(args(synthetic, tmp_path / "s2", stage=2, steps=10, init=ckpt,
+                      holdout_every=4, val_every=10))
+    logged = [r for r in read_log(tmp_path / "s2") if r["kind"] == "val"][-1]
+    out = tmp_path / "heldout.json"
+    subprocess.run([sys.executable, str(Path(__file__).parents[1] / "scripts" /
+                    "heldout_loss.py"), str(last), "--json", str(out)], check=True)
+    result = json.loads(out.read_text())["results"][str(last)]
+    assert len(result) == 3, "two tasks and all"  # the synthetic suite has two tasks
+    # fewer than 256 held-out samples: the script's set is the trainer's, the loss the same
+    assert result["all"] == pytest.approx(logged["loss_action"], rel=1e-5)
+
+
 @pytest.mark.parametrize("mode,kinds", [("no_cot", {"loss_frame"}),
                                         ("no_flow_loss", {"loss_frame"}),
                                         ("grouped", {"loss_frame", "loss_flow"})])
