@@ -250,5 +250,12 @@ def test_ablation_page_pairs_the_modes_of_one_study_and_keeps_claimed_arms_off_l
     assert "80.0% [" in libero and "60.0%" not in libero and "flowvla-no-cot" not in libero, \
         "the claimed 5,000-step arms count on the ablation page only"
     per_seed = (tmp_path / "ablations.csv").read_text().splitlines()
-    assert per_seed[0].startswith("suite,states,joint,data_hash,train_config,train_step,mode")
+    assert per_seed[0].startswith("suite,states,joint,data_hash,train_config,train_step,"
+                                  "train_precision,mode")
     assert len(per_seed) == 4, "one row per (study, mode, seed)"
+    write(tmp_path, "bf16.jsonl", arms("flowvla-dart", "full", 10000, 3, train_precision="bf16"))
+    build(tmp_path)
+    text = (tmp_path / "ablations.md").read_text()
+    assert "## Spatial: mini bf16, stage 2 10,000 steps, demos `d1`" in text
+    fp32 = text.split("## Spatial: mini, stage 2 10,000 steps, demos `d1`")[1].split("## ")[0]
+    assert "80.0% [" in fp32 and "30.0%" not in fp32, "precisions are separate studies"

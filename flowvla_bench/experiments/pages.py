@@ -62,18 +62,21 @@ def claimed_by_ablations(record: dict) -> bool:
 
 
 def study_of(record: dict) -> tuple:
-    """Trainings that differ only in mode: same suite, initial states, demos, size, steps."""
+    """Trainings that differ only in mode: same suite, initial states, demos, size, steps and
+    precision (records made before they named it: fp32)."""
     return (record["suite"], states_label(record), is_joint(record), record.get("data_hash"),
-            record.get("train_config"), int(record["train_step"]))
+            record.get("train_config"), int(record["train_step"]),
+            record.get("train_precision") or "fp32")
 
 
 def _study_order(key: tuple) -> tuple:
-    suite, states, joint, _, _, step = key
+    suite, states, joint, _, _, step, precision = key
     return (list(LIBERO_SUITES).index(suite) if suite in LIBERO_SUITES else len(LIBERO_SUITES),
-            suite, bool(states), states, joint, -step)
+            suite, bool(states), states, joint, -step, precision)
 
 
-STUDY_COLUMNS = ["suite", "states", "joint", "data_hash", "train_config", "train_step"]
+STUDY_COLUMNS = ["suite", "states", "joint", "data_hash", "train_config", "train_step",
+                 "train_precision"]
 
 
 def _study_cells(arms: list[dict]) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -84,7 +87,7 @@ def _study_cells(arms: list[dict]) -> tuple[pd.DataFrame, pd.DataFrame]:
 
 
 def _study_md(key: tuple, arms: list[dict], cells: pd.DataFrame) -> str:
-    suite, states, joint, data, config, step = key
+    suite, states, joint, data, config, step, precision = key
     title = " ".join(filter(None, [LIBERO_SUITES.get(suite, suite), JOINT * joint, states]))
     by_mode = {m: [r for r in arms if r["train_mode"] == m] for m in MODE_LABELS}
     cell_of = {row["agent"]: row for _, row in cells.iterrows()}
@@ -105,7 +108,8 @@ def _study_md(key: tuple, arms: list[dict], cells: pd.DataFrame) -> str:
                 delta = "no shared states"
         rows.append([f"{label} ({agents})", format_cell(cell_of[mode]),
                      format_grasp(cell_of[mode]), delta])
-    return (f"## {title}: {config}, stage 2 {step:,} steps, demos `{data}`\n\n"
+    size = config if precision == "fp32" else f"{config} {precision}"
+    return (f"## {title}: {size}, stage 2 {step:,} steps, demos `{data}`\n\n"
             + markdown_table(["variant", "success", "grasp", "− full (95% paired CI)"], rows)
             + few_note(cell_of))
 
@@ -128,11 +132,11 @@ def ablations_page(records: list[dict]) -> tuple[str, str]:
     csv = csv[[*STUDY_COLUMNS, *[c for c in csv.columns if c not in STUDY_COLUMNS]]]
     intro = ("FlowVLA ablations (paper Q4): the full model against no visual CoT, no flow "
              "loss, and the grouped sequence. A study is the trainings that differ only in "
-             "mode: the same suite, initial states, demos (data hash), size and stage-2 steps, "
-             "as each record's checkpoint provenance says. The last column is the arm's "
-             "success minus full's on the (task, initial state) pairs both ran, each side "
-             "averaged over its training seeds there, with a bootstrap interval over those "
-             "states and a sign-test p. "
+             "mode: the same suite, initial states, demos (data hash), size, stage-2 steps and "
+             "precision, as each record's checkpoint provenance says. The last column is the "
+             "arm's success minus full's on the (task, initial state) pairs both ran, each "
+             "side averaged over its training seeds there, with a bootstrap interval over "
+             "those states and a sign-test p. "
              + CELL_NOTE.replace("`episodes.csv`", "`ablations.csv`"))
     return (page("Ablations", intro, body, arms),
             csv.to_csv(index=False, float_format="%.6g"))

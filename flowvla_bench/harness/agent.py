@@ -219,12 +219,14 @@ def _checkpoint_meta(path: Path | None, name: str = "meta.json") -> dict[str, An
 def checkpoint_provenance(path: Path | None) -> dict[str, Any]:
     """What a checkpoint says it was trained on: ``data_hash``, ``train_git_sha``,
     ``train_suites`` (the suites of its demos; several for joint training), and where the
-    checkpoint records them, ``train_config`` (the named size), ``train_mode`` (FlowVLA's)
-    and ``train_step`` (the step it was saved at): the ablation page pairs on these."""
+    checkpoint records them, ``train_config`` (the named size), ``train_mode`` (FlowVLA's),
+    ``train_precision`` and ``train_step`` (the step it was saved at): the ablation page
+    pairs on these."""
     meta = _checkpoint_meta(path)
     out = {"data_hash": meta.get("data_hash"), "train_git_sha": meta.get("git_sha"),
            "train_config": meta.get("config_name"),
-           "train_mode": (meta.get("args") or {}).get("mode")}
+           "train_mode": (meta.get("args") or {}).get("mode"),
+           "train_precision": meta.get("precision")}
     out = {k: str(v) for k, v in out.items() if v}
     if meta.get("suites"):
         out["train_suites"] = list(meta["suites"])
