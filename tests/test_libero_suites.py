@@ -1,6 +1,8 @@
 """LiberoGoal and LiberoLong: articulated fixtures drive predicates, multi-part goals, experts,
 and building envs from LIBERO-dialect BDDL files."""
 
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -166,13 +168,16 @@ LIBERO_STYLE = """
 """
 
 
+BOWL_ON_PLATE = LIBERO_STYLE.format(extra="cookies").replace(
+    "    (On cookies_1 kitchen_table_cabinet_init_region)\n", "").replace(
+    "    cookies_1 - cookies\n", "")
+
+
 def test_from_bddl_builds_a_libero_dialect_file(tmp_path, monkeypatch):
     """A room table, LIBERO category names (white_cabinet, cookies) and cached init states."""
     monkeypatch.setenv("FLOWVLA_CACHE", str(tmp_path / "cache"))
     path = tmp_path / "bowl_on_plate.bddl"
-    path.write_text(LIBERO_STYLE.format(extra="cookies").replace(
-        "    (On cookies_1 kitchen_table_cabinet_init_region)\n", "").replace(
-        "    cookies_1 - cookies\n", ""))
+    path.write_text(BOWL_ON_PLATE)
     env = gym.make("FlowVLA/FromBDDL-v0", bddl_file=str(path), init_states=2,
                    obs_mode="proprio")
     try:
@@ -305,6 +310,41 @@ LIBERO_SUITE_NAMES = ("libero_spatial", "libero_object", "libero_goal", "libero_
 LIBERO_FILES = [pytest.param(f, id=f"{s}/{f.stem[:40]}") for s in LIBERO_SUITE_NAMES
                 for f in sorted((LIBERO_DIR / s).glob("*.bddl"))] or [
     pytest.param(None, marks=pytest.mark.skip(reason="LIBERO bddl files not downloaded"))]
+
+
+def test_a_folder_of_bddl_files_runs_as_a_suite(tmp_path, monkeypatch):
+    """``run --suite FOLDER``: one task per file, only the states the trials use made (first,
+    so every record names them), a LIBERO folder's step limit, file names without the path."""
+    from flowvla_bench.commands.harness import evaluate
+    from flowvla_bench.harness.agent import load_spec
+    from flowvla_bench.harness.runner import RunConfig
+
+    monkeypatch.setenv("FLOWVLA_CACHE", str(tmp_path / "cache"))
+    folder = tmp_path / "libero_goal"
+    folder.mkdir()
+    for name in ("b_bowl_on_plate", "a_bowl_on_plate"):
+        (folder / f"{name}.bddl").write_text(BOWL_ON_PLATE)
+    suite = get_suite(str(folder))
+    assert suite.step_limit() == 300 and suite.task_names == ["a_bowl_on_plate",
+                                                              "b_bowl_on_plate"]
+    assert get_suite(suite.name) == suite  # workers rebuild it from its name
+    one = get_suite(f"bddl:{folder}@1")
+    evaluate(RunConfig(spec=load_spec("random"), suite=one.name, tasks=[1], trials=1,
+                       max_steps=5, out=tmp_path / "out"))
+    [record] = [json.loads(line) for line in
+                (tmp_path / "out" / "random_bddl-libero_goal@1.jsonl").read_text().splitlines()]
+    assert record["suite"] == one.name and record["task"] == "b_bowl_on_plate"
+    assert record["init_states"] == one.init_states_digest([1]) is not None
+    assert one.init_states_digest() is None  # task 0's state was never made
+    env = gym.make("FlowVLA/BDDLSuite-v0", suite=one.name, task=1, obs_mode="proprio")
+    env.reset(options={"init_state": 0})
+    env.close()
+    for bad, match in ((tmp_path, "not a folder of .bddl task files"),
+                       (f"bddl:{folder}@two", "number of initial states")):
+        with pytest.raises(ValueError, match=match):
+            get_suite(str(bad))
+    with pytest.raises(ValueError, match="gym.make"):
+        gym.make("FlowVLA/BDDLSuite-v0", suite="libero_goal")
 
 
 @pytest.mark.skipif(not LIBERO_DIR.is_dir(), reason="LIBERO bddl files not downloaded")

@@ -32,10 +32,15 @@ def command_line() -> str:
 
 
 def cmd_run(args) -> None:
-    from flowvla_bench.envs.suites import get_suite
+    from flowvla_bench.envs.suites import folder_suite, get_suite
     from flowvla_bench.harness.agent import load_spec
 
     suite = get_suite(args.config.suite)
+    if suite.files and "@" not in args.config.suite:  # a BDDL folder: make only the states
+        # the trials use (state i is the same whatever the count)
+        cfg = args.config
+        suite = folder_suite(Path(suite.files[0]).parent,
+                             max(1, (cfg.trials - 1) * cfg.trial_stride + 1))
     spec = load_spec(args.agent, checkpoint=args.checkpoint, train_seed=args.train_seed)
     evaluate(replace(args.config, spec=with_settings(spec, args.set), suite=suite.name,
                      tasks=suite.task_list(args.tasks), variants=_variants(args)))

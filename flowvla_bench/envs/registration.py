@@ -13,6 +13,7 @@ from flowvla_bench.envs.variants import FACTORS, id_suffix
 ENTRY_POINT = "flowvla_bench.envs.task_env:TaskSuiteEnv"
 FROM_BDDL_ENTRY_POINT = "flowvla_bench.envs.task_env:from_bddl"
 FROM_BDDL_STEPS = 600  # override with gym.make(..., max_episode_steps=N)
+BDDL_SUITE_ENTRY_POINT = "flowvla_bench.envs.task_env:from_bddl_folder"
 METAWORLD_ENTRY_POINT = "flowvla_bench.envs.metaworld_env:MetaWorldEnv"
 
 
@@ -66,4 +67,6 @@ def register_envs() -> list[str]:
     register_metaworld_envs()
     # needs gym.make("FlowVLA/FromBDDL-v0", bddl_file=PATH), so it is not in the returned ids
     _register("FlowVLA/FromBDDL-v0", FROM_BDDL_ENTRY_POINT, {}, FROM_BDDL_STEPS)
+    # gym.make("FlowVLA/BDDLSuite-v0", suite=FOLDER[, task=i]): a folder of BDDL files
+    _register("FlowVLA/BDDLSuite-v0", BDDL_SUITE_ENTRY_POINT, {}, FROM_BDDL_STEPS)
     return ids

@@ -15,6 +15,10 @@ import numpy as np
 INIT_STATES_PER_TASK = 50
 NOOP_WAIT_STEPS = 10  # no-op steps after reset, not counted toward the step limit
 NOOP_ACTION = np.array([0, 0, 0, 0, 0, 0, -1.0])  # zero motion, gripper open
+FOLDER_SUITE_STEPS = 600  # step limit of a folder of BDDL files (``folder_suite``)
+# LIBERO's suite folders: openpi's LIBERO evaluation gives each suite these step limits
+LIBERO_STEP_LIMITS = {"libero_spatial": 220, "libero_object": 280, "libero_goal": 300,
+                      "libero_10": 520, "libero_90": 400}
 
 
 def tasks_root() -> Path:
@@ -47,6 +51,8 @@ class Suite:
         """The step limit: the registered env spec's, else ``max_episode_steps``."""
         import gymnasium as gym
 
+        if self.files:  # loose files share one env id; the suite's own limit holds
+            return self.max_episode_steps
         spec = gym.spec(self.env_id) if self.env_id in gym.registry else None
         return int((spec and spec.max_episode_steps) or self.max_episode_steps)
 
@@ -99,13 +105,14 @@ class Suite:
             return f"remove it (rm {self.init_states_file(index)}) and make the env again"
         return f"regenerate with: flowvla-bench init-states --suite {self.name} --tasks {index}"
 
-    def init_states_digest(self) -> str | None:
+    def init_states_digest(self, tasks: list[int] | None = None) -> str | None:
         """A hash of every task's stored initial states and of the task and layout each was
         made for (the file's ``digest``: a fixture's pose is in the model, not in the state
         vector), None if some are not made yet: run records carry it, so runs on other
-        states are never counted together."""
+        states are never counted together. ``tasks``: only those (a folder of BDDL files,
+        whose states are made per task on first use)."""
         h = hashlib.sha256()
-        for index in range(len(self.task_files)):
+        for index in range(len(self.task_files)) if tasks is None else tasks:
             path = self.init_states_file(index)
             if not path.exists():
                 return None
@@ -152,9 +159,43 @@ def bddl_file_suite(path: str | os.PathLike, max_episode_steps: int = 600,
                  init_states_per_task=init_states, files=(str(path.resolve()),))
 
 
+def folder_suite(path: str | os.PathLike, init_states: int = INIT_STATES_PER_TASK) -> Suite:
+    """A suite over a folder of BDDL files (each one task, in name order), e.g. one of
+    LIBERO's ``bddl_files/libero_spatial``. Its name, ``bddl:<absolute path>@<states>``, is
+    what ``get_suite`` takes back (worker processes rebuild it from the name). A LIBERO
+    folder name gets that suite's step limit (openpi's LIBERO evaluation), others 600."""
+    folder = Path(path).resolve()
+    files = sorted(folder.glob("*.bddl")) if folder.is_dir() else []
+    if not files:
+        raise ValueError(f"{str(path)!r} is not a folder of .bddl task files; a suite is one "
+                         f"of {', '.join(SUITES)}, or such a folder")
+    if init_states < 1:
+        raise ValueError(f"a BDDL folder suite needs >= 1 initial state, got {init_states}")
+    return Suite(f"bddl:{folder}@{init_states}", "BDDLSuite",
+                 LIBERO_STEP_LIMITS.get(folder.name, FOLDER_SUITE_STEPS),
+                 init_states_per_task=init_states, files=tuple(map(str, files)))
+
+
+def file_stem(name: str) -> str:
+    """A suite's name as it goes into file names: a folder suite's is ``bddl-<folder>@<n>``."""
+    if not name.startswith("bddl:"):
+        return name
+    path, _, states = name.removeprefix("bddl:").partition("@")
+    return f"bddl-{Path(path).name}" + (f"@{states}" if states else "")
+
+
 def get_suite(name: str) -> Suite:
+    """A suite by name: one of ``SUITES``, or a folder of BDDL files (``folder_suite``),
+    given as its path or as ``bddl:<path>[@<states>]``."""
     if name not in SUITES:
-        raise ValueError(f"unknown suite {name!r}; valid suites: {', '.join(SUITES)}")
+        path, _, states = name.removeprefix("bddl:").partition("@")
+        if name.startswith("bddl:") or Path(path).is_dir():
+            if states and not states.isdigit():
+                raise ValueError(f"suite {name!r}: the part after '@' is the number of "
+                                 f"initial states per task, got {states!r}")
+            return folder_suite(path, int(states) if states else INIT_STATES_PER_TASK)
+        raise ValueError(f"unknown suite {name!r}; valid suites: {', '.join(SUITES)}, or a "
+                         f"folder of .bddl task files")
     suite = SUITES[name]
     if not suite.task_files:
         raise ValueError(f"suite {name!r} has no task files in {tasks_root() / name}")

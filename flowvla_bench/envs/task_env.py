@@ -349,6 +349,26 @@ class TaskSuiteEnv(gym.Env):
         return None
 
 
+def make_init_states(suite: Suite, tasks: list[int]) -> None:
+    """Generate (and cache) the fixed initial states of a loose-file suite's ``tasks`` that
+    are missing or stale, as the env would on first use."""
+    from tqdm import tqdm
+
+    for task in tqdm(tasks, desc=f"initial states ({suite.init_states_per_task} per task)",
+                     unit="task", disable=len(tasks) < 2):
+        TaskSuiteEnv(suite, task=task, obs_mode="proprio").close()
+
+
+def from_bddl_folder(suite: str, **kwargs) -> TaskSuiteEnv:
+    """``FlowVLA/BDDLSuite-v0``: a suite over a folder of BDDL files (``suites.folder_suite``;
+    ``suite`` is the folder's path or ``bddl:<path>[@<states>]``), one task per file."""
+    resolved = get_suite(suite)
+    if not resolved.files:
+        raise ValueError(f"FlowVLA/BDDLSuite-v0 takes a folder of .bddl files, got suite "
+                         f"{suite!r}; for {suite!r} use gym.make({resolved.env_id!r})")
+    return TaskSuiteEnv(resolved, **kwargs)
+
+
 def from_bddl(bddl_file: str, init_states: int = INIT_STATES_PER_TASK,
               max_episode_steps: int = 600, **kwargs) -> TaskSuiteEnv:
     """``FlowVLA/FromBDDL-v0``: an env over any BDDL file (LIBERO's own included), built from

@@ -75,6 +75,8 @@ def make_env(suite, task_index: int, variant: str | None, observation: str,
         kwargs["cameras"] = tuple(cameras)
     if variant is not None:
         kwargs["variant"] = variant
+    if suite.files:  # a folder of BDDL files: one env id, the suite named in its kwargs
+        kwargs["suite"] = suite.name
     wait = suite.noop_wait_steps
     env = gym.make(suite.env_id, max_episode_steps=max_steps + wait,
                    disable_env_checker=True, **kwargs)

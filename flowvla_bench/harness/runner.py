@@ -24,6 +24,7 @@ from typing import Any
 from tqdm import tqdm
 
 from flowvla_bench.envs.protocols import PROTOCOLS
+from flowvla_bench.envs.suites import file_stem
 from flowvla_bench.harness.agent import AgentSpec, IncompatibleAgent, checkpoint_provenance
 from flowvla_bench.harness.episode import EpisodeJob, Outcome
 from flowvla_bench.harness.results import (
@@ -43,6 +44,8 @@ class RunConfig:
     and the variants from --agent, --tasks and --variant)."""
 
     spec: AgentSpec = field(metadata={"cmd": False})
+    # a suite's name, or a folder of .bddl task files (e.g. LIBERO's bddl_files/libero_goal),
+    # whose fixed initial states (as many as the trials use) are generated on first use
     suite: str
     tasks: list[int] = field(metadata={"cmd": False})
     trials: int = 50  # trials per task; trial i uses fixed initial state i (max 50)
@@ -73,7 +76,7 @@ class RunConfig:
     def out_file(self) -> Path:
         if self.out.suffix == ".jsonl":
             return self.out
-        return self.out / f"{self.spec.name}_{self.suite}.jsonl"
+        return self.out / f"{self.spec.name}_{file_stem(self.suite)}.jsonl"
 
 
 def trial_states(trials: int, stride: int = 1, per_task: int | None = None,
@@ -101,8 +104,8 @@ def plan_jobs(cfg: RunConfig, max_steps: int) -> list[EpisodeJob]:
                 video = None
                 if cfg.video_every and index % cfg.video_every == 0:
                     tag = f"_{variant.replace('=', '-')}" if variant else ""
-                    video = str(video_dir / f"{cfg.spec.name}_{cfg.suite}_T{task:02d}{tag}"
-                                             f"_trial{trial:02d}.mp4")
+                    stem = f"{cfg.spec.name}_{file_stem(cfg.suite)}_T{task:02d}{tag}"
+                    video = str(video_dir / f"{stem}_trial{trial:02d}.mp4")
                 jobs.append(EpisodeJob(cfg.suite, task, trial, variant, cfg.seed + trial,
                                        max_steps, video))
                 index += 1
@@ -113,8 +116,9 @@ def static_fields(cfg: RunConfig) -> dict[str, Any]:
     from flowvla_bench.envs.suites import get_suite
     from flowvla_bench.provenance import provenance
 
+    suite = get_suite(cfg.suite)
     static = {"kind": "episode", "agent": cfg.spec.name,
-              "init_states": get_suite(cfg.suite).init_states_digest(),
+              "init_states": suite.init_states_digest(cfg.tasks if suite.files else None),
               "checkpoint": str(cfg.spec.checkpoint) if cfg.spec.checkpoint else None,
               "checkpoint_hash": cfg.spec.checkpoint_hash(),
               "settings_hash": cfg.spec.settings_hash(), "train_seed": cfg.spec.train_seed,
@@ -351,6 +355,10 @@ def run(cfg: RunConfig) -> list[dict[str, Any]]:
     suite = get_suite(cfg.suite)
     max_steps = cfg.max_steps or suite.step_limit()
     jobs = plan_jobs(cfg, max_steps)
+    if suite.files:  # loose BDDL files: make their states here, so every record names them
+        from flowvla_bench.envs.task_env import make_init_states
+
+        make_init_states(suite, cfg.tasks)
     static = static_fields(cfg)
     wanted = {episode_key({**static, **make_record(static, j, Outcome(task=""))}): j
               for j in jobs}
