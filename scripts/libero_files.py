@@ -9,11 +9,17 @@ libero==0.1.1`` and unpack it; its ``libero/libero/bddl_files`` is ``--root``.
 
     python scripts/libero_files.py --root /tmp/libero_dl/libero-0.1.1/libero/libero/bddl_files \
         --states 50 --out docs/runs/libero_files/build.jsonl
+
+``--expert`` adds the scripted expert's success per file, read from the records of
+``flowvla-bench run --agent scripted --suite <root>/<suite> --trials 10`` (the
+``scripted_bddl-*.jsonl`` files), as a per-file Markdown table; a file with no records says
+"not run".
 """
 
 from __future__ import annotations
 
 import argparse
+import glob
 import json
 import time
 from pathlib import Path
@@ -21,7 +27,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from flowvla_bench.cli import exit_on_bad_input
-from flowvla_bench.envs.suites import NOOP_ACTION
+from flowvla_bench.envs.suites import NOOP_ACTION, file_stem
 from flowvla_bench.provenance import provenance
 
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
@@ -55,12 +61,40 @@ def check_file(path: Path, states: int, steps: int) -> dict:
     return out | {"wall_s": time.perf_counter() - start}
 
 
+def expert_by_file(patterns: list[str]) -> dict[tuple[str, str], list[dict]]:
+    """Episode records of folder suites, by (suite folder, file stem)."""
+    by_file: dict[tuple[str, str], list[dict]] = {}
+    for f in sorted({f for pattern in patterns for f in glob.glob(pattern)}):
+        for r in map(json.loads, Path(f).read_text().splitlines()):
+            if r.get("kind") == "episode" and r["suite"].startswith("bddl:"):
+                folder = file_stem(r["suite"]).removeprefix("bddl-").partition("@")[0]
+                by_file.setdefault((folder, r["task"]), []).append(r)
+    return by_file
+
+
+def per_file_table(built: dict, expert: dict) -> str:
+    """suite | file | builds | expert success | grasp, one row per file."""
+    lines = ["| suite | file | builds | expert success | grasp |", "|---|---|---|---|---|"]
+    for (suite, file), record in sorted(built.items(), key=lambda kv: (SUITES.index(kv[0][0]),
+                                                                       kv[0][1])):
+        episodes = expert.get((suite, Path(file).stem), [])
+        ok = sum(r["success"] for r in episodes)
+        grasp = sum(r["grasp"] for r in episodes)
+        cells = [f"{ok}/{len(episodes)}", f"{grasp}/{len(episodes)}"] if episodes else [
+            "not run", "not run"]
+        lines.append(f"| {suite} | {Path(file).stem} | {'yes' if record['built'] else 'no'} | "
+                     + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--root", required=True, help="LIBERO's bddl_files folder")
     p.add_argument("--out", required=True, help="JSONL records, one per file (resumable)")
     p.add_argument("--states", type=int, default=2, help="fixed initial states per file")
     p.add_argument("--steps", type=int, default=10, help="no-op steps after each reset")
+    p.add_argument("--expert", nargs="*", default=[],
+                   help="the scripted agent's run records on these folders (globs)")
     args = p.parse_args(argv)
     root = Path(args.root)
     files = [f for s in SUITES for f in sorted((root / s).glob("*.bddl"))]
@@ -84,6 +118,8 @@ def main(argv: list[str] | None = None) -> None:
         built = [r for r in rows if r["built"]]
         errors = "; ".join(f"{r['file']}: {r['error'][:120]}" for r in rows if not r["built"])
         print(f"| {suite} | {len(built)}/{len(rows)} | {errors or '-'} |")
+    if args.expert:
+        print("\n" + per_file_table(done, expert_by_file(args.expert)))
 
 
 if __name__ == "__main__":
