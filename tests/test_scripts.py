@@ -45,3 +45,25 @@ def test_data_scaling_bad_input_names_what_is_wrong(tmp_path):
     assert out.returncode == 2 and "DEMOS must be a positive integer, got 'fifty'" in out.stderr
     out = _data_scaling("--arm", "clean", "50", str(tmp_path / "none*.jsonl"))
     assert out.returncode == 2 and "no files match" in out.stderr
+
+
+def test_libero_files_table_joins_the_experts_records_per_file(tmp_path):
+    root = tmp_path / "bddl_files" / "libero_goal"
+    root.mkdir(parents=True)
+    built = tmp_path / "build.jsonl"  # every file already recorded: nothing is built here
+    with built.open("w") as f:
+        for name in ("a_task", "b_task"):
+            (root / f"{name}.bddl").write_text("")
+            f.write(json.dumps({"suite": "libero_goal", "file": f"{name}.bddl",
+                                "built": True, "error": None}) + "\n")
+    runs = tmp_path / "scripted_bddl-libero_goal@10.jsonl"
+    runs.write_text("".join(json.dumps({
+        "kind": "episode", "suite": f"bddl:{root}@10", "task": "a_task", "trial": i,
+        "success": i < 2, "grasp": True}) + "\n" for i in range(3)))
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "libero_files.py"), "--root",
+                          str(root.parent), "--out", str(built), "--expert",
+                          str(tmp_path / "scripted_*.jsonl")],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "| libero_goal | a_task | yes | 2/3 | 3/3 |" in out.stdout
+    assert "| libero_goal | b_task | yes | not run | not run |" in out.stdout
