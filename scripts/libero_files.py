@@ -62,14 +62,15 @@ def check_file(path: Path, states: int, steps: int) -> dict:
 
 
 def expert_by_file(patterns: list[str]) -> dict[tuple[str, str], list[dict]]:
-    """Episode records of folder suites, by (suite folder, file stem)."""
-    by_file: dict[tuple[str, str], list[dict]] = {}
+    """Episode records of folder suites, by (suite folder, file stem); an episode recorded in
+    two files (the same trial) counts once."""
+    by_file: dict[tuple[str, str], dict[int, dict]] = {}
     for f in sorted({f for pattern in patterns for f in glob.glob(pattern)}):
         for r in map(json.loads, Path(f).read_text().splitlines()):
             if r.get("kind") == "episode" and r["suite"].startswith("bddl:"):
                 folder = file_stem(r["suite"]).removeprefix("bddl-").partition("@")[0]
-                by_file.setdefault((folder, r["task"]), []).append(r)
-    return by_file
+                by_file.setdefault((folder, r["task"]), {})[r["trial"]] = r
+    return {key: list(trials.values()) for key, trials in by_file.items()}
 
 
 def per_file_table(built: dict, expert: dict) -> str:

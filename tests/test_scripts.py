@@ -60,9 +60,11 @@ def test_libero_files_table_joins_the_experts_records_per_file(tmp_path):
     runs.write_text("".join(json.dumps({
         "kind": "episode", "suite": f"bddl:{root}@10", "task": "a_task", "trial": i,
         "success": i < 2, "grasp": True}) + "\n" for i in range(3)))
+    again = tmp_path / "copy.jsonl"  # the same episodes in a second file count once
+    again.write_text(runs.read_text())
     out = subprocess.run([sys.executable, str(ROOT / "scripts" / "libero_files.py"), "--root",
                           str(root.parent), "--out", str(built), "--expert",
-                          str(tmp_path / "scripted_*.jsonl")],
+                          str(tmp_path / "scripted_*.jsonl"), str(again)],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert "| libero_goal | a_task | yes | 2/3 | 3/3 |" in out.stdout
