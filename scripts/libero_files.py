@@ -27,7 +27,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from flowvla_bench.cli import exit_on_bad_input
-from flowvla_bench.envs.suites import NOOP_ACTION, file_stem
+from flowvla_bench.envs.suites import NOOP_ACTION, folder_and_states
 from flowvla_bench.provenance import provenance
 
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
@@ -65,10 +65,14 @@ def expert_by_file(patterns: list[str]) -> dict[tuple[str, str], list[dict]]:
     """Episode records of folder suites, by (suite folder, file stem); an episode recorded in
     two files (the same trial) counts once."""
     by_file: dict[tuple[str, str], dict[int, dict]] = {}
+    for pattern in patterns:
+        if not glob.glob(pattern):
+            raise ValueError(f"--expert {pattern!r}: no files match (the scripted agent's run "
+                             f"records, e.g. docs/runs/libero_files/scripted_bddl-*.jsonl)")
     for f in sorted({f for pattern in patterns for f in glob.glob(pattern)}):
         for r in map(json.loads, Path(f).read_text().splitlines()):
             if r.get("kind") == "episode" and r["suite"].startswith("bddl:"):
-                folder = file_stem(r["suite"]).removeprefix("bddl-").partition("@")[0]
+                folder = Path(folder_and_states(r["suite"])[0]).name
                 by_file.setdefault((folder, r["task"]), {})[r["trial"]] = r
     return {key: list(trials.values()) for key, trials in by_file.items()}
 
@@ -97,6 +101,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--expert", nargs="*", default=[],
                    help="the scripted agent's run records on these folders (globs)")
     args = p.parse_args(argv)
+    expert = expert_by_file(args.expert)  # bad patterns fail before any file is built
     root = Path(args.root)
     files = [f for s in SUITES for f in sorted((root / s).glob("*.bddl"))]
     if not files:
@@ -120,7 +125,7 @@ def main(argv: list[str] | None = None) -> None:
         errors = "; ".join(f"{r['file']}: {r['error'][:120]}" for r in rows if not r["built"])
         print(f"| {suite} | {len(built)}/{len(rows)} | {errors or '-'} |")
     if args.expert:
-        print("\n" + per_file_table(done, expert_by_file(args.expert)))
+        print("\n" + per_file_table(done, expert))
 
 
 if __name__ == "__main__":

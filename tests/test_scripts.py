@@ -69,3 +69,8 @@ def test_libero_files_table_joins_the_experts_records_per_file(tmp_path):
     assert out.returncode == 0, out.stderr
     assert "| libero_goal | a_task | yes | 2/3 | 3/3 |" in out.stdout
     assert "| libero_goal | b_task | yes | not run | not run |" in out.stdout
+    missing = subprocess.run([sys.executable, str(ROOT / "scripts" / "libero_files.py"),
+                              "--root", str(root.parent), "--out", str(built), "--expert",
+                              str(tmp_path / "nothing_*.jsonl")],
+                             capture_output=True, text=True, timeout=120)
+    assert missing.returncode == 2 and "no files match" in missing.stderr

@@ -180,11 +180,11 @@ def file_stem(name: str) -> str:
     """A suite's name as it goes into file names: a folder suite's is ``bddl-<folder>@<n>``."""
     if not name.startswith("bddl:"):
         return name
-    path, states = _folder_and_states(name)
+    path, states = folder_and_states(name)
     return f"bddl-{Path(path).name}" + (f"@{states}" if states else "")
 
 
-def _folder_and_states(name: str) -> tuple[str, str]:
+def folder_and_states(name: str) -> tuple[str, str]:
     """``[bddl:]<path>[@<states>]`` as (path, states), states "" when not given."""
     path, _, states = name.removeprefix("bddl:").partition("@")
     return path, states
@@ -194,7 +194,7 @@ def get_suite(name: str) -> Suite:
     """A suite by name: one of ``SUITES``, or a folder of BDDL files (``folder_suite``),
     given as its path or as ``bddl:<path>[@<states>]``."""
     if name not in SUITES:
-        path, states = _folder_and_states(name)
+        path, states = folder_and_states(name)
         if name.startswith("bddl:") or Path(path).is_dir():
             if states and not states.isdigit():
                 raise ValueError(f"suite {name!r}: the part after '@' is the number of "
