@@ -1,12 +1,13 @@
-"""Statistics shared by every layer: the Wilson interval of a success rate, and the paired
-comparison of two agents on the same initial states."""
+"""Statistics shared by every layer: the Wilson interval of a success rate, the paired
+comparison of two agents on the same initial states, and the comparison of two recipes over
+their training seeds."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import binomtest, bootstrap
+from scipy.stats import binomtest, bootstrap, ttest_ind
 
 
 def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
@@ -58,3 +59,30 @@ def paired_difference(a, b, confidence: float = 0.95, resamples: int = 10_000,
     p = binomtest(b_better, b_better + a_better).pvalue if b_better + a_better else 1.0
     return PairedDifference(len(d), float(a.mean()), float(b.mean()), float(d.mean()),
                             low, high, b_better, a_better, float(p))
+
+
+@dataclass(frozen=True)
+class SeedDifference:
+    """B minus A over training seeds: one success rate per seed and side (on the states both
+    sides ran), so the interval holds the spread between trainings, which a per-state
+    interval of the seed means does not."""
+
+    seeds_a: int
+    seeds_b: int
+    diff: float  # mean over B's seeds - mean over A's
+    ci_low: float  # Welch's t interval
+    ci_high: float
+    p_value: float  # Welch's two-sided t-test
+
+
+def seed_difference(a, b, confidence: float = 0.95) -> SeedDifference:
+    """Welch's t-test (scipy) of per-seed success rates ``b`` against ``a``. The seeds of
+    two recipes are independent trainings, so they are not paired."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.ndim != 1 or b.ndim != 1 or min(len(a), len(b)) < 2:
+        raise ValueError(f"need at least two training seeds per side, got {a.size} and "
+                         f"{b.size}")
+    t = ttest_ind(b, a, equal_var=False)
+    ci = t.confidence_interval(confidence)
+    return SeedDifference(len(a), len(b), float(b.mean() - a.mean()), float(ci.low),
+                          float(ci.high), float(t.pvalue))

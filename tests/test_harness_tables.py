@@ -9,6 +9,7 @@ from flowvla_bench.harness.tables import (
     FEW,
     paired_markdown,
     paired_table,
+    seed_table,
     success_table,
     to_csv_frame,
     to_markdown,
@@ -157,6 +158,29 @@ def test_paired_table_pairs_by_state_averages_seeds_and_refuses_disjoint_states(
     other = [{**r, "init_state": r["init_state"] + 10} for r in b]
     with pytest.raises(ValueError, match="share no"):
         paired_table(a, other)
+
+
+def test_seed_table_compares_per_seed_rates_on_shared_states_with_welch():
+    from scipy.stats import ttest_ind
+
+    a = (paired_records([[1, 0, 0, 1]], "full", seed=0)
+         + paired_records([[1, 1, 0, 0]], "full", seed=1)
+         + paired_records([[0, 0, 0, 1]], "full", seed=2))
+    b = (paired_records([[1, 1, 1, 0, 1]], "no_cot", seed=0)  # state 4: full never ran it
+         + paired_records([[1, 0, 0, 1]], "no_cot", seed=1))
+    r = seed_table(a, b)
+    want = ttest_ind([.75, .5], [.5, .5, .25], equal_var=False)
+    assert (r.seeds_a, r.seeds_b) == (3, 2)
+    assert r.diff == pytest.approx(.625 - 5 / 12), "rates over states 0..3 only"
+    assert r.p_value == pytest.approx(want.pvalue)
+    assert (r.ci_low, r.ci_high) == pytest.approx(tuple(want.confidence_interval()))
+    paired = paired_table(a, b)[0][1]
+    assert paired.diff == pytest.approx(r.diff) and paired.ci_low > r.ci_low, \
+        "the same difference; the interval over seeds is wider than the one over states"
+    with pytest.raises(ValueError, match="at least two training seeds"):
+        seed_table(a, b[:5])
+    with pytest.raises(ValueError, match="share no"):
+        seed_table(a, [{**x, "init_state": x["init_state"] + 10} for x in b])
 
 
 def test_compare_command_prints_the_paired_table(tmp_path, capsys):

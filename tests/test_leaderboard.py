@@ -4,6 +4,7 @@ import json
 from pathlib import Path
 
 import pytest
+from scipy.stats import ttest_ind
 
 from flowvla_bench.cli import main
 from flowvla_bench.experiments.pages import PAPER_PAGES
@@ -228,9 +229,9 @@ def test_generic_board_builds_alone_and_pages_above_claim_their_records(tmp_path
 def test_ablation_page_pairs_the_modes_of_one_study_and_keeps_claimed_arms_off_libero(tmp_path):
     arm = {"data_hash": "d1", "train_config": "mini", "checkpoint_hash": "c"}
 
-    def arms(agent, mode, step, wins, **kw):  # 10 states of task 0: the first `wins` solved
+    def arms(agent, mode, step, wins, seed=0, **kw):  # 10 states of task 0: first `wins` solved
         return [episode(agent, "libero_spatial", 0, i, i < wins, train_mode=mode,
-                        train_step=step, train_seed=0,
+                        train_step=step, train_seed=seed,
                         **{**arm, "checkpoint_hash": f"{agent}{step}"}, **kw)
                 for i in range(10)]
 
@@ -246,6 +247,7 @@ def test_ablation_page_pairs_the_modes_of_one_study_and_keeps_claimed_arms_off_l
     assert "| full (`flowvla-dart`) | 60.0% [" in five
     assert "| no CoT (`flowvla-no-cot`) | 20.0% [" in five and "-40.0 [" in five
     assert ", 10 states, p = 0.12" in five, "4 states better for full, none worse: 2 * 0.5^4"
+    assert "needs ≥ 2 seeds per arm" in five
     libero = (tmp_path / "libero.md").read_text()
     assert "80.0% [" in libero and "60.0%" not in libero and "flowvla-no-cot" not in libero, \
         "the claimed 5,000-step arms count on the ablation page only"
@@ -253,6 +255,14 @@ def test_ablation_page_pairs_the_modes_of_one_study_and_keeps_claimed_arms_off_l
     assert per_seed[0].startswith("suite,states,joint,data_hash,train_config,train_step,"
                                   "train_precision,mode")
     assert len(per_seed) == 4, "one row per (study, mode, seed)"
+    write(tmp_path, "seed1.jsonl", arms("flowvla-dart", "full", 5000, 8, 1, sweep="ablations")
+          + arms("flowvla-no-cot", "no_cot", 5000, 3, 1, sweep="ablations"))
+    build(tmp_path)
+    five = (tmp_path / "ablations.md").read_text().split("stage 2 5,000 steps")[1]
+    want = ttest_ind([.2, .3], [.6, .8], equal_var=False)
+    low, high = (f"{100 * x:+.1f}" for x in want.confidence_interval())
+    assert f"| -45.0 [{low}, {high}], 2 / 2 seeds, p = {want.pvalue:.2g} |" in five, \
+        "seed rates 60, 80 (full) and 20, 30 (no CoT), Welch's t over them"
     write(tmp_path, "bf16.jsonl", arms("flowvla-dart", "full", 10000, 3, train_precision="bf16"))
     build(tmp_path)
     text = (tmp_path / "ablations.md").read_text()

@@ -32,6 +32,7 @@ from flowvla_bench.harness.tables import (
     markdown_table,
     paired_table,
     records_frame,
+    seed_table,
     success_table,
     to_csv_frame,
 )
@@ -86,6 +87,24 @@ def _study_cells(arms: list[dict]) -> tuple[pd.DataFrame, pd.DataFrame]:
     return success_table(df, by=["agent"])
 
 
+def _against_full(full: list[dict], arm: list[dict], mode: str) -> tuple[str, str]:
+    """The arm's success minus full's: paired over states, and over training seeds."""
+    if mode == "full" or not full:
+        return "—", "—"
+    try:
+        (_, d), = paired_table(full, arm)
+    except ValueError:  # no shared state
+        return "no shared states", "no shared states"
+    paired = (f"{100 * d.diff:+.1f} [{100 * d.ci_low:+.1f}, {100 * d.ci_high:+.1f}], "
+              f"{d.n} states, p = {d.p_value:.2g}")
+    try:
+        s = seed_table(full, arm)
+    except ValueError:  # fewer than two seeds on a side
+        return paired, "needs ≥ 2 seeds per arm"
+    return paired, (f"{100 * s.diff:+.1f} [{100 * s.ci_low:+.1f}, {100 * s.ci_high:+.1f}], "
+                    f"{s.seeds_a} / {s.seeds_b} seeds, p = {s.p_value:.2g}")
+
+
 def _study_md(key: tuple, arms: list[dict], cells: pd.DataFrame) -> str:
     suite, states, joint, data, config, step, precision = key
     title = " ".join(filter(None, [LIBERO_SUITES.get(suite, suite), JOINT * joint, states]))
@@ -95,22 +114,15 @@ def _study_md(key: tuple, arms: list[dict], cells: pd.DataFrame) -> str:
     for mode, label in MODE_LABELS.items():
         recs = by_mode[mode]
         if not recs:
-            rows.append([label, NOT_RUN, NOT_RUN, NOT_RUN])
+            rows.append([label, *[NOT_RUN] * 4])
             continue
         agents = ", ".join(f"`{a}`" for a in sorted({r["agent"] for r in recs}))
-        delta = "—"
-        if by_mode["full"] and mode != "full":
-            try:
-                (_, d), = paired_table(by_mode["full"], recs)
-                delta = (f"{100 * d.diff:+.1f} [{100 * d.ci_low:+.1f}, {100 * d.ci_high:+.1f}]"
-                         f", {d.n} states, p = {d.p_value:.2g}")
-            except ValueError:  # no shared state
-                delta = "no shared states"
         rows.append([f"{label} ({agents})", format_cell(cell_of[mode]),
-                     format_grasp(cell_of[mode]), delta])
+                     format_grasp(cell_of[mode]), *_against_full(by_mode["full"], recs, mode)])
     size = config if precision == "fp32" else f"{config} {precision}"
     return (f"## {title}: {size}, stage 2 {step:,} steps, demos `{data}`\n\n"
-            + markdown_table(["variant", "success", "grasp", "− full (95% paired CI)"], rows)
+            + markdown_table(["variant", "success", "grasp", "− full (95% paired CI)",
+                              "− full over seeds (95% Welch CI)"], rows)
             + few_note(cell_of))
 
 
@@ -133,10 +145,14 @@ def ablations_page(records: list[dict]) -> tuple[str, str]:
     intro = ("FlowVLA ablations (paper Q4): the full model against no visual CoT, no flow "
              "loss, and the grouped sequence. A study is the trainings that differ only in "
              "mode: the same suite, initial states, demos (data hash), size, stage-2 steps and "
-             "precision, as each record's checkpoint provenance says. The last column is the "
-             "arm's success minus full's on the (task, initial state) pairs both ran, each "
-             "side averaged over its training seeds there, with a bootstrap interval over "
-             "those states and a sign-test p. "
+             "precision, as each record's checkpoint provenance says. The last two columns are "
+             "the arm's success minus full's on the (task, initial state) pairs both ran. "
+             "The paired one averages each side over its training seeds at each state, with "
+             "a bootstrap interval over those states and a sign-test p: it holds the trained "
+             "models fixed. The one over seeds takes each seed's success rate on those "
+             "states and compares the two sets of seeds with Welch's t-test: it holds the "
+             "spread between trainings of one recipe, and is the one that says whether a "
+             "recipe is better. "
              + CELL_NOTE.replace("`episodes.csv`", "`ablations.csv`"))
     return (page("Ablations", intro, body, arms),
             csv.to_csv(index=False, float_format="%.6g"))

@@ -16,7 +16,9 @@ import pandas as pd
 
 from flowvla_bench.stats import (
     PairedDifference,
+    SeedDifference,
     paired_difference,
+    seed_difference,
     wilson_interval,  # re-exported
 )
 
@@ -149,6 +151,12 @@ def to_csv_frame(cells: pd.DataFrame, per_seed: pd.DataFrame, by: Sequence[str])
 STATE_KEY = ["suite", "task_index", "init_state", "variant"]
 
 
+def _with_state(df: pd.DataFrame) -> pd.DataFrame:
+    """``init_state`` filled in (records made before it was named: the trial index)."""
+    df["init_state"] = df.get("init_state", df["trial"]).fillna(df["trial"]).astype(int)
+    return df
+
+
 def paired_table(a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]],
                  by: Sequence[str] = ("suite",), pair_on: Sequence[str] = ()
                  ) -> list[tuple[tuple, PairedDifference]]:
@@ -159,8 +167,7 @@ def paired_table(a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]],
     left out."""
     frames = []
     for side, records in (("a", a), ("b", b)):
-        df = records_frame(records)
-        df["init_state"] = df.get("init_state", df["trial"]).fillna(df["trial"]).astype(int)
+        df = _with_state(records_frame(records))
         frames.append(df.groupby(list(dict.fromkeys([*STATE_KEY, *pair_on, *by])),
                                  dropna=False)["success"].mean().rename(side))
     joined = pd.concat(frames, axis=1, join="inner").reset_index()
@@ -169,6 +176,19 @@ def paired_table(a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]],
                          "variant): a paired comparison needs both agents on the same states")
     return [(key if isinstance(key, tuple) else (key,), paired_difference(g["a"], g["b"]))
             for key, g in joined.groupby(list(by), sort=True)]
+
+
+def seed_table(a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]]) -> SeedDifference:
+    """B against A over training seeds: each seed's success rate on the (suite, task, initial
+    state, variant) that both sides have episodes of, compared by ``seed_difference``."""
+    frames = [_with_state(records_frame(r)) for r in (a, b)]
+    shared = frames[0][STATE_KEY].drop_duplicates().merge(frames[1][STATE_KEY].drop_duplicates())
+    if shared.empty:
+        raise ValueError("the two sets of records share no (suite, task, initial state, "
+                         "variant): a comparison needs both sides on the same states")
+    rates = [df.merge(shared).groupby("train_seed")["success"].mean()
+             for df in frames]
+    return seed_difference(*rates)
 
 
 def paired_markdown(rows: list[tuple[tuple, PairedDifference]], by: Sequence[str],
