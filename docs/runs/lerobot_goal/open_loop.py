@@ -21,15 +21,17 @@ for path in files:
         agent.reset(instruction)
         pred = []
         for t in range(len(actions)):
-            o = {"agentview_rgb": obs["agentview_rgb"][t], "eye_in_hand_rgb": obs["eye_in_hand_rgb"][t],
-                 "proprio": np.concatenate([obs["ee_pos"][t], obs["ee_ori"][t], obs["gripper_states"][t]])}
+            proprio = np.concatenate([obs[k][t] for k in ("ee_pos", "ee_ori", "gripper_states")])
+            o = {"agentview_rgb": obs["agentview_rgb"][t], "proprio": proprio,
+                 "eye_in_hand_rgb": obs["eye_in_hand_rgb"][t]}
             pred.append(np.asarray(agent.act(o))[0])
         pred = np.asarray(pred)
         err = np.abs(pred - actions).mean(0)
-        zero = np.abs(actions - actions.mean(0)).mean(0)  # a constant (the demo's mean) as reference
+        mean_ref = np.abs(actions - actions.mean(0)).mean(0)  # a constant: the demo's mean
         corr = [float(np.corrcoef(pred[:, d], actions[:, d])[0, 1]) for d in range(7)]
-        rows.append({"file": path.split("/")[-1], "steps": len(actions), "mae": err.round(3).tolist(),
-                     "mae_of_demo_mean": zero.round(3).tolist(), "corr": np.round(corr, 2).tolist(),
-                     "gripper_sign_agree": float((np.sign(pred[:, 6]) == np.sign(actions[:, 6])).mean())})
+        gripper = float((np.sign(pred[:, 6]) == np.sign(actions[:, 6])).mean())
+        rows.append({"file": path.split("/")[-1], "steps": len(actions),
+                     "mae": err.round(3).tolist(), "mae_of_demo_mean": mean_ref.round(3).tolist(),
+                     "corr": np.round(corr, 2).tolist(), "gripper_sign_agree": gripper})
         print(json.dumps(rows[-1]))
 open(out, "w").write("".join(json.dumps(r) + "\n" for r in rows))
