@@ -153,6 +153,32 @@ def test_expert_v4_pushes_the_plate_without_lifting_it():
         assert (highest < 0.005) == (version == 4), f"v{version} raised the plate {highest} m"
 
 
+def test_expert_opens_a_shut_drawer_the_goal_only_puts_into():
+    """LIBERO's own "open the top drawer and put the bowl inside" states only the In: the
+    expert opens the drawer first, then places the bowl (LiberoGoal T03 without its Open)."""
+    from flowvla_bench.envs.task_env import TaskSuiteEnv
+    from flowvla_bench.experts.skills import Drawer, PickPlace
+
+    env = TaskSuiteEnv(suite="libero_goal", task=3, obs_mode="proprio")
+    try:
+        env.reset(options={"init_state": 0})
+        into = [f for f in env.scene.task.goal if f.predicate == "In"]
+        expert = ScriptedExpert(env.scene, goal=into)
+        skills, success = [], False
+        for _ in range(env.suite.max_episode_steps):
+            action = expert.act()
+            if expert._skill is not None and type(expert._skill) not in skills:
+                skills.append(type(expert._skill))
+            _, _, terminated, _, info = env.step(action)
+            if terminated:
+                success = bool(info["success"])
+                break
+    finally:
+        env.close()
+    assert skills == [Drawer, PickPlace], skills
+    assert success, "the bowl is not in the opened drawer"
+
+
 def test_unknown_expert_version_is_refused(drawer_scene):
     from flowvla_bench.harness.builtin_agents import ScriptedAgent
 

@@ -95,6 +95,10 @@ class ScriptedExpert:
 
         if fact.predicate == "On" and self._pushes(fact):
             return Push(self.scene, *fact.args, version=self.version)
+        if fact.predicate == "In" and self._closed_drawer(fact.args[1]):
+            # LIBERO's "open the top drawer and put the bowl inside" states only the In
+            self._facts.insert(0, fact)
+            return self._skill_for(Fact("Open", (fact.args[1],), fact.line))
         if fact.predicate in ("On", "In"):
             return PickPlace(self.scene, *fact.args, version=self.version)
         if holds(self.scene, fact):
@@ -111,6 +115,19 @@ class ScriptedExpert:
             return Door(self.scene, owner, joint, version=self.version)
         raise ValueError(f"the scripted expert cannot {fact.predicate} {fact.args[0]}: "
                          f"{owner}'s joint {joint!r} has no handle")
+
+    def _closed_drawer(self, region: str) -> bool:
+        """``region`` is inside a drawer that is shut (a place the held object cannot reach)."""
+        from flowvla_bench.sim.predicates import holds
+
+        if region in self.scene.entities:
+            return False
+        try:
+            owner, joint = self.scene.articulation(region)
+        except ValueError:  # a region of something without joints: a table, a basket
+            return False
+        return (joint in self.scene.entity(owner).info.handles
+                and not holds(self.scene, Fact("Open", (region,), 0)))
 
     def _pushes(self, fact: Fact) -> bool:
         """v4: the instruction says push and the goal is a table region (slide, not carry)."""
