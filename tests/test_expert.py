@@ -94,6 +94,18 @@ def _turn_object(scene, name: str, yaw: float) -> None:
     mujoco.mj_forward(scene.mj_model, scene.mj_data)
 
 
+def _run_expert(env, expert, steps: int, watch) -> bool:
+    """Step the expert for at most ``steps``, calling ``watch(skill)`` after each ``act()``;
+    whether the episode ended in success."""
+    for _ in range(steps):
+        action = expert.act()
+        watch(expert._skill)
+        _, _, terminated, _, info = env.step(action)
+        if terminated:
+            return bool(info["success"])
+    return False
+
+
 def test_expert_v3_turns_to_the_grasp_yaw_only_above_the_object():
     """LiberoObject T01 with the cream cheese box turned 38 degrees off the fingers: v2 turns
     from the first step; v3 holds its yaw until the hand is over the box, then grasps it."""
@@ -106,17 +118,14 @@ def test_expert_v3_turns_to_the_grasp_yaw_only_above_the_object():
             env.reset(options={"init_state": 0})
             _turn_object(env.scene, "cream_cheese_1", np.radians(38))
             expert = ScriptedExpert(env.scene, version=version)
-            before, over, success = [], False, False  # yaws until the hand is over the box
-            for _ in range(280):
-                action = expert.act()
-                skill = expert._skill
-                if skill is not None and not over:
-                    over = np.linalg.norm(skill.eef()[:2] - skill.grip[:2]) <= LATE_TURN_RADIUS
-                    before += [] if over else [skill.current_yaw()]
-                _, _, terminated, _, info = env.step(action)
-                if terminated:
-                    success = bool(info["success"])
-                    break
+            before, over = [], [False]  # yaws until the hand is over the box
+
+            def watch(skill, before=before, over=over):
+                if skill is not None and not over[0]:
+                    over[0] = np.linalg.norm(skill.eef()[:2] - skill.grip[:2]) <= LATE_TURN_RADIUS
+                    before.extend([] if over[0] else [skill.current_yaw()])
+
+            success = _run_expert(env, expert, 280, watch)
         finally:
             env.close()
         turned = np.degrees(abs(np.angle(np.exp(1j * (np.array(before) - before[0])))))
@@ -164,15 +173,9 @@ def test_expert_opens_a_shut_drawer_the_goal_only_puts_into():
         env.reset(options={"init_state": 0})
         into = [f for f in env.scene.task.goal if f.predicate == "In"]
         expert = ScriptedExpert(env.scene, goal=into)
-        skills, success = [], False
-        for _ in range(env.suite.max_episode_steps):
-            action = expert.act()
-            if expert._skill is not None and type(expert._skill) not in skills:
-                skills.append(type(expert._skill))
-            _, _, terminated, _, info = env.step(action)
-            if terminated:
-                success = bool(info["success"])
-                break
+        skills = []
+        success = _run_expert(env, expert, env.suite.max_episode_steps, lambda skill: skills.extend(
+            [type(skill)] if skill is not None and type(skill) not in skills else []))
     finally:
         env.close()
     assert skills == [Drawer, PickPlace], skills
